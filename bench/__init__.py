@@ -1,0 +1,1 @@
+"""The benchmark harness: the ``bench`` command and its tables."""

@@ -1,0 +1,115 @@
+"""Reading and writing the DexGraspNet layout.
+
+::
+
+    root/dataset/<code>.npy                      object array of dicts: {"qpos": {...28 keys}, "scale": float, ...}
+    root/meshdata/<code>/coacd/decomposed.obj    the normalised object as convex pieces
+
+Grasp files load through :func:`dgtr.data.safe_pickle.load_npy` (no code from the file
+runs). Extra per-grasp keys (energies, validation results) are kept in the records.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+from typing import Iterable, Mapping
+
+import numpy as np
+import torch
+import trimesh
+
+from dgtr.grasp import GraspBatch, GraspValidationError
+from dgtr.data.safe_pickle import load_npy
+
+__all__ = ["DexGraspNetDataset", "write_grasps", "write_object", "DatasetError"]
+
+
+class DatasetError(ValueError):
+    """A dataset folder or file that does not follow the DexGraspNet layout."""
+
+
+@dataclasses.dataclass
+class DexGraspNetDataset:
+    """A DexGraspNet-layout folder. ``codes`` are the objects that have a grasp file."""
+
+    root: Path
+
+    def __post_init__(self) -> None:
+        self.root = Path(self.root)
+        if not self.root.is_dir():
+            raise DatasetError(f"{self.root}: no such dataset folder")
+        if not (self.root / "dataset").is_dir():
+            raise DatasetError(f"{self.root}: missing 'dataset/' (expected root/dataset/<code>.npy and "
+                               "root/meshdata/<code>/coacd/decomposed.obj)")
+
+    @property
+    def codes(self) -> list[str]:
+        return sorted(p.stem for p in (self.root / "dataset").glob("*.npy"))
+
+    def grasp_path(self, code: str) -> Path:
+        return self.root / "dataset" / f"{code}.npy"
+
+    def mesh_path(self, code: str) -> Path:
+        return self.root / "meshdata" / code / "coacd" / "decomposed.obj"
+
+    def records(self, code: str) -> list[dict]:
+        """The raw per-grasp dicts of one object."""
+        path = self.grasp_path(code)
+        if not path.is_file():
+            raise DatasetError(f"{path}: no grasp file for object {code!r}")
+        arr = load_npy(path)
+        if arr.dtype != object or arr.ndim != 1:
+            raise DatasetError(f"{path}: expected a 1-D object array of dicts, got {arr.dtype} {arr.shape}")
+        out = list(arr)
+        for i, r in enumerate(out):
+            if not isinstance(r, Mapping) or "qpos" not in r or "scale" not in r:
+                raise DatasetError(f"{path}: grasp {i} is not a dict with 'qpos' and 'scale'")
+        return out
+
+    def grasps(self, code: str, *, dtype: torch.dtype = torch.float32) -> GraspBatch:
+        """All grasps of one object as a :class:`GraspBatch` (not validated; call ``.validate()``)."""
+        recs = self.records(code)
+        try:
+            return GraspBatch.from_qpos([r["qpos"] for r in recs], [float(r["scale"]) for r in recs], dtype=dtype)
+        except GraspValidationError as e:
+            raise DatasetError(f"{self.grasp_path(code)}: {e}") from None
+
+    def load_object(self, code: str, **kw):
+        """The object's :class:`~dgtr.objects.model.ObjectModel` (from ``decomposed.obj``)."""
+        from dgtr.objects.model import ObjectModel
+
+        return ObjectModel.from_decomposed(self.mesh_path(code), name=code, **kw)
+
+
+def write_grasps(root: str | Path, code: str, grasps: GraspBatch,
+                 extra: Iterable[Mapping] | None = None) -> Path:
+    """Write ``root/dataset/<code>.npy`` (atomically). ``extra``: per-grasp keys to add."""
+    path = Path(root) / "dataset" / f"{code}.npy"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    qpos = grasps.to_qpos()
+    extra = list(extra) if extra is not None else [{}] * len(qpos)
+    if len(extra) != len(qpos):
+        raise ValueError(f"extra: expected {len(qpos)} records, got {len(extra)}")
+    recs = [{"qpos": q, "scale": float(s), **dict(e)} for q, s, e in zip(qpos, grasps.scale.tolist(), extra)]
+    arr = np.empty(len(recs), dtype=object)
+    arr[:] = recs
+    tmp = path.with_suffix(".tmp.npy")
+    np.save(tmp, arr, allow_pickle=True)
+    os.replace(tmp, path)
+    return path
+
+
+def write_object(root: str | Path, code: str, pieces: list[trimesh.Trimesh]) -> Path:
+    """Write the normalised convex pieces as ``root/meshdata/<code>/coacd/decomposed.obj``."""
+    path = Path(root) / "meshdata" / code / "coacd" / "decomposed.obj"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    lines, offset = [], 1
+    for p in pieces:
+        lines += [f"v {x:.8f} {y:.8f} {z:.8f}" for x, y, z in p.vertices]
+        lines += [f"f {a + offset} {b + offset} {c + offset}" for a, b, c in p.faces]
+        offset += len(p.vertices)
+    tmp = path.with_suffix(".tmp.obj")
+    tmp.write_text("\n".join(lines) + "\n")
+    os.replace(tmp, path)
+    return path

@@ -1,0 +1,99 @@
+"""What a dataset folder holds, and whether its grasps sit where the conventions say.
+
+:func:`inspect_dataset` backs ``bench inspect``. Its ``--grasps`` statistics are the
+project's conventions check: with the right palm frame, Euler order and scale, a
+validated DexGraspNet grasp touches its object with several links and penetrates it
+by well under 2 mm; with a wrong convention the hand floats centimetres away.
+"""
+from __future__ import annotations
+
+import dataclasses
+from collections import Counter
+
+import numpy as np
+import torch
+
+from dgtr.data.dexgraspnet import DexGraspNetDataset
+from dgtr.grasp import GraspBatch
+
+__all__ = ["ObjectReport", "inspect_dataset", "penetration_and_contacts", "CONTACT_DISTANCE"]
+
+CONTACT_DISTANCE = 0.002  # m: a link "touches" the object within 2 mm
+
+
+@dataclasses.dataclass
+class ObjectReport:
+    code: str
+    n_grasps: int
+    scales: list[float]
+    problems: list[str]
+    pen_mm_median: float | None = None
+    contact_links_median: float | None = None
+
+
+def penetration_and_contacts(hand, grasps: GraspBatch, object_points: torch.Tensor, *,
+                             chunk: int = 64) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per grasp: max penetration of object surface points into the hand (m, >= 0) and the
+    number of hand links within :data:`CONTACT_DISTANCE` of those points.
+
+    Args:
+        hand: :class:`~dgtr.hand.model.HandModel`.
+        grasps: ``B`` grasps.
+        object_points: ``(P, 3)`` surface points of the *normalised* object; scaled per grasp.
+    Returns:
+        ``pen (B,)``, ``links (B,)`` int.
+    """
+    pens, links = [], []
+    with torch.no_grad():
+        for i in range(0, len(grasps), chunk):
+            g = grasps[i:i + chunk].to(device=hand.device, dtype=hand.dtype)
+            T = hand.link_poses(g)
+            p = object_points.to(hand.device, hand.dtype)[None] * g.scale[:, None, None]  # (b, P, 3)
+            sd = hand.signed_distance(T, p, per_link=True)  # (b, P, L)
+            pens.append(sd.amax(dim=(1, 2)).clamp_min(0))
+            links.append((sd.amax(dim=1) > -CONTACT_DISTANCE).sum(-1))
+    return torch.cat(pens), torch.cat(links)
+
+
+def inspect_dataset(path, *, grasps: bool = False, n_points: int = 4096, progress=None) -> list[ObjectReport]:
+    """One :class:`ObjectReport` per object in a DexGraspNet-layout folder."""
+    ds = DexGraspNetDataset(path)
+    hand = None
+    reports = []
+    codes = ds.codes
+    for code in (progress(codes) if progress else codes):
+        problems: list[str] = []
+        try:
+            g = ds.grasps(code, dtype=torch.float64)
+        except Exception as e:  # reported per object; the inspection goes on
+            reports.append(ObjectReport(code, 0, [], [f"grasps unreadable: {e}"]))
+            continue
+        finite = torch.isfinite(g.translation).all(1) & torch.isfinite(g.joints).all(1) & \
+            torch.isfinite(g.rotation).flatten(1).all(1)
+        if (~finite).any():
+            problems.append(f"{int((~finite).sum())} grasps with NaN/Inf")
+        viol = g.joint_violation().amax(1)
+        n_out = int((viol > 1e-4).sum())
+        if n_out:
+            problems.append(f"{n_out} grasps with joints outside the MJCF limits (max {float(viol.max()):.3f} rad)")
+        scales = sorted(Counter(np.round(g.scale.numpy(), 4).tolist()))
+        rep = ObjectReport(code, len(g), scales, problems)
+        if not ds.mesh_path(code).is_file():
+            problems.append(f"missing mesh {ds.mesh_path(code)}")
+        elif grasps and len(g):
+            try:
+                obj = ds.load_object(code)
+            except Exception as e:
+                problems.append(f"mesh unusable: {e}")
+            else:
+                if hand is None:
+                    from dgtr.hand.model import HandModel  # parses the MJCF: only when needed
+
+                    hand = HandModel()
+                pts, _ = obj.surface_points(n_points)
+                ok = finite.nonzero().flatten()
+                pen, links = penetration_and_contacts(hand, g[ok], pts)
+                rep.pen_mm_median = float(pen.median()) * 1000
+                rep.contact_links_median = float(links.float().median())
+        reports.append(rep)
+    return reports

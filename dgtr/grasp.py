@@ -1,0 +1,175 @@
+"""The grasp batch: the one representation every module passes around.
+
+A grasp is the ShadowHand palm frame's pose in the object frame plus 22 joint angles:
+
+- ``translation``: ``(B, 3)`` metres, ``p_obj = R_obj_palm @ p_palm + t_obj_palm``.
+- ``rotation``: ``(B, 3, 3)``, ``R_obj_palm``.
+- ``joints``: ``(B, 22)`` radians, :data:`dgtr.hand.joints.JOINT_NAMES` order.
+- ``scale``: ``(B,)``: the object in this frame is its normalised mesh times ``scale``
+  (DexGraspNet's convention).
+
+DexGraspNet ``qpos`` dicts convert both ways (:meth:`GraspBatch.from_qpos`,
+:meth:`GraspBatch.to_qpos`): ``WRJT*`` is the translation, ``WRJR*`` static-axis xyz
+Euler angles of the rotation.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Iterable, Mapping
+
+import torch
+
+from dgtr.geometry.rotations import (euler_xyz_to_matrix, matrix_to_euler_xyz,
+                                     matrix_to_quaternion, quaternion_to_matrix)
+from dgtr.hand.joints import JOINT_NAMES, NUM_JOINTS, joint_limits
+
+__all__ = ["GraspBatch", "GraspValidationError", "TRANSLATION_KEYS", "ROTATION_KEYS"]
+
+TRANSLATION_KEYS = ("WRJTx", "WRJTy", "WRJTz")
+ROTATION_KEYS = ("WRJRx", "WRJRy", "WRJRz")
+
+
+class GraspValidationError(ValueError):
+    """A grasp batch with the wrong shape, non-finite values or joints out of limits."""
+
+
+@dataclasses.dataclass(frozen=True)
+class GraspBatch:
+    translation: torch.Tensor  # (B, 3)
+    rotation: torch.Tensor  # (B, 3, 3)
+    joints: torch.Tensor  # (B, 22)
+    scale: torch.Tensor  # (B,)
+
+    def __post_init__(self) -> None:
+        t, R, q, s = self.translation, self.rotation, self.joints, self.scale
+        if t.ndim != 2 or t.shape[1] != 3:
+            raise GraspValidationError(f"translation: expected shape (B, 3), got {tuple(t.shape)}")
+        B = t.shape[0]
+        if tuple(R.shape) != (B, 3, 3):
+            raise GraspValidationError(f"rotation: expected shape ({B}, 3, 3), got {tuple(R.shape)}")
+        if tuple(q.shape) != (B, NUM_JOINTS):
+            raise GraspValidationError(f"joints: expected shape ({B}, {NUM_JOINTS}), got {tuple(q.shape)}")
+        if tuple(s.shape) != (B,):
+            raise GraspValidationError(f"scale: expected shape ({B},), got {tuple(s.shape)}")
+
+    # ------------------------------------------------------------------ construction
+    @classmethod
+    def from_quaternion(cls, translation: torch.Tensor, quaternion_wxyz: torch.Tensor,
+                        joints: torch.Tensor, scale: torch.Tensor | float) -> "GraspBatch":
+        """``translation (B,3)``, ``quaternion_wxyz (B,4)``, ``joints (B,22)``."""
+        return cls(translation, quaternion_to_matrix(quaternion_wxyz), joints,
+                   _as_scale(scale, translation))
+
+    @classmethod
+    def from_qpos(cls, qpos: Iterable[Mapping[str, float]], scale: Iterable[float] | float,
+                  *, dtype: torch.dtype = torch.float32) -> "GraspBatch":
+        """DexGraspNet ``qpos`` dicts (28 keys each) -> batch. Missing keys raise."""
+        rows = list(qpos)
+        keys = TRANSLATION_KEYS + ROTATION_KEYS + JOINT_NAMES
+        try:
+            table = torch.tensor([[float(r[k]) for k in keys] for r in rows], dtype=torch.float64)
+        except KeyError as e:
+            raise GraspValidationError(f"qpos: missing key {e.args[0]!r}; expected the 28 keys "
+                                       f"{', '.join(keys)}") from None
+        table = table.reshape(len(rows), len(keys))
+        R = euler_xyz_to_matrix(table[:, 3:6])
+        out = cls(table[:, :3], R, table[:, 6:], _as_scale(scale, table[:, :3]))
+        return out.to(dtype=dtype)
+
+    def to_qpos(self) -> list[dict[str, float]]:
+        """Batch -> DexGraspNet ``qpos`` dicts."""
+        euler = matrix_to_euler_xyz(self.rotation.double())
+        t, q = self.translation.double(), self.joints.double()
+        out = []
+        for b in range(len(self)):
+            d = {k: float(v) for k, v in zip(JOINT_NAMES, q[b])}
+            d.update({k: float(v) for k, v in zip(ROTATION_KEYS, euler[b])})
+            d.update({k: float(v) for k, v in zip(TRANSLATION_KEYS, t[b])})
+            out.append(d)
+        return out
+
+    # ------------------------------------------------------------------ views
+    def __len__(self) -> int:
+        return self.translation.shape[0]
+
+    def __getitem__(self, idx) -> "GraspBatch":
+        if isinstance(idx, int):
+            idx = slice(idx, idx + 1) if idx != -1 else slice(-1, None)
+        return GraspBatch(self.translation[idx], self.rotation[idx], self.joints[idx], self.scale[idx])
+
+    @property
+    def quaternion(self) -> torch.Tensor:
+        """``(B, 4)`` wxyz of ``rotation``."""
+        return matrix_to_quaternion(self.rotation)
+
+    @property
+    def T_obj_palm(self) -> torch.Tensor:
+        """``(B, 4, 4)`` homogeneous palm pose in the object frame."""
+        B = len(self)
+        T = torch.zeros(B, 4, 4, dtype=self.rotation.dtype, device=self.rotation.device)
+        T[:, :3, :3] = self.rotation
+        T[:, :3, 3] = self.translation
+        T[:, 3, 3] = 1
+        return T
+
+    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> "GraspBatch":
+        f = lambda x: x.to(device=device, dtype=dtype)  # noqa: E731
+        return GraspBatch(f(self.translation), f(self.rotation), f(self.joints), f(self.scale))
+
+    @staticmethod
+    def cat(batches: Iterable["GraspBatch"]) -> "GraspBatch":
+        bs = list(batches)
+        return GraspBatch(*(torch.cat([getattr(b, f.name) for b in bs])
+                            for f in dataclasses.fields(GraspBatch)))
+
+    # ------------------------------------------------------------------ checks
+    def joint_violation(self) -> torch.Tensor:
+        """``(B, 22)`` radians outside the limits (0 inside)."""
+        lo, hi = joint_limits(dtype=self.joints.dtype, device=self.joints.device)
+        return (lo - self.joints).clamp_min(0) + (self.joints - hi).clamp_min(0)
+
+    def validate(self, *, joint_tolerance: float = 1e-4, clamp: bool = False) -> "GraspBatch":
+        """Check finiteness, a proper rotation and joint limits.
+
+        Raises :class:`GraspValidationError` naming the first offending grasps. Joints
+        outside their limits (beyond ``joint_tolerance`` rad) raise unless
+        ``clamp=True``, which returns a copy with the joints clamped.
+        """
+        for name in ("translation", "rotation", "joints", "scale"):
+            x = getattr(self, name)
+            bad = ~torch.isfinite(x.reshape(len(self), -1)).all(dim=1)
+            if bad.any():
+                raise GraspValidationError(
+                    f"{name}: non-finite values (NaN/Inf) in grasps {_first(bad)}")
+        if (self.scale <= 0).any():
+            raise GraspValidationError(f"scale: must be > 0, grasps {_first(self.scale <= 0)}")
+        R = self.rotation
+        eye = torch.eye(3, dtype=R.dtype, device=R.device)
+        ortho_err = (R.transpose(1, 2) @ R - eye).abs().amax(dim=(1, 2))
+        bad = (ortho_err > 1e-3) | (torch.linalg.det(R) < 0)
+        if bad.any():
+            raise GraspValidationError(f"rotation: not a proper rotation matrix in grasps {_first(bad)}")
+        viol = self.joint_violation()
+        bad = (viol > joint_tolerance).any(dim=1)
+        if bad.any():
+            if not clamp:
+                b = int(bad.nonzero()[0])
+                j = int(viol[b].argmax())
+                raise GraspValidationError(
+                    f"joints: outside limits in {int(bad.sum())} grasps {_first(bad)}; e.g. grasp {b} "
+                    f"{JOINT_NAMES[j]} = {float(self.joints[b, j]):.4f} rad. Pass clamp=True to clamp.")
+        if clamp:
+            lo, hi = joint_limits(dtype=self.joints.dtype, device=self.joints.device)
+            return dataclasses.replace(self, joints=torch.maximum(torch.minimum(self.joints, hi), lo))
+        return self
+
+
+def _as_scale(scale, like: torch.Tensor) -> torch.Tensor:
+    s = torch.as_tensor(scale, dtype=like.dtype, device=like.device)
+    if s.ndim == 0:
+        s = s.expand(like.shape[0]).clone()
+    return s.reshape(-1)
+
+
+def _first(mask: torch.Tensor, n: int = 5) -> list[int]:
+    return mask.nonzero().flatten()[:n].tolist()

@@ -1,0 +1,1 @@
+"""Physics validation (MuJoCo) and grasp metrics."""
