@@ -149,10 +149,9 @@ def matrix_to_euler_xyz(R: torch.Tensor) -> torch.Tensor:
     """
     # R = Rz Ry Rx: R[2,0] = -sin(ey), R[2,1] = cos(ey) sin(ex), R[2,2] = cos(ey) cos(ex),
     # R[1,0] = sin(ez) cos(ey), R[0,0] = cos(ez) cos(ey).
-    sy = (-R[..., 2, 0]).clamp(-1.0, 1.0)
-    ey = torch.asin(sy)
     cy = torch.sqrt(R[..., 0, 0] ** 2 + R[..., 1, 0] ** 2)
-    locked = cy < 1e-6
+    ey = torch.atan2(-R[..., 2, 0], cy)  # atan2, not asin: exact near the lock
+    locked = cy < 1e-12
     ex = torch.where(locked, torch.zeros_like(ey), torch.atan2(R[..., 2, 1], R[..., 2, 2]))
     ez_free = torch.atan2(R[..., 1, 0], R[..., 0, 0])
     # locked: R[0,1] = -sin(ez) (ey=+pi/2 with ex=0) and R[1,1] = cos(ez)

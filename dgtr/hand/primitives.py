@@ -88,13 +88,13 @@ def capsule_signed_distance(p_geom: torch.Tensor, radius: torch.Tensor, half_len
     half_length = torch.as_tensor(half_length, dtype=p_geom.dtype, device=p_geom.device)
     z = torch.maximum(torch.minimum(p_geom[..., 2], half_length), -half_length)
     dx, dy, dz = p_geom[..., 0], p_geom[..., 1], p_geom[..., 2] - z
-    return radius - torch.sqrt(dx * dx + dy * dy + dz * dz + 1e-18)
+    return radius - torch.sqrt(dx * dx + dy * dy + dz * dz + 1e-30)  # eps keeps the gradient finite at 0
 
 
 def box_signed_distance(p_geom: torch.Tensor, half_extents: torch.Tensor) -> torch.Tensor:
     """``p_geom (..., 3)`` in the box frame, ``half_extents (..., 3)`` -> ``(...)``, positive inside."""
     q = p_geom.abs() - half_extents  # (..., 3)
-    outside = torch.sqrt((q.clamp_min(0) ** 2).sum(-1) + 1e-18) - 1e-9
+    outside = torch.sqrt((q.clamp_min(0) ** 2).sum(-1) + 1e-30)
     inside = q.amax(dim=-1).clamp_max(0)
     return -(torch.where(q.amax(dim=-1) > 0, outside, inside))
 

@@ -15,6 +15,9 @@ Exact queries on the union:
   against the next bound, brute force for the rare unverified point), then the closest
   point is recomputed on that triangle with gradients.
 
+Cost: the search is exact but pays for every candidate triangle in torch element-wise
+ops (about 0.5 us per point-triangle pair on one core); see the benchmarks.
+
 Signed distance is **positive inside**; normals point outward.
 """
 from __future__ import annotations
@@ -31,8 +34,7 @@ from dgtr.objects.mesh import MeshError, load_mesh, normalize_dexgraspnet
 
 __all__ = ["ObjectModel", "closest_point_on_triangle", "union_of_pieces"]
 
-_LEAF = 32  # triangles per cluster
-_NEAREST_CLUSTERS = 6
+_LEAF = 16  # triangles per cluster
 _CHUNK = 16384
 
 
@@ -40,9 +42,9 @@ def union_of_pieces(pieces: list[trimesh.Trimesh]) -> trimesh.Trimesh:
     """Boundary of the union of convex pieces (manifold3d boolean union)."""
     import manifold3d as mf
 
-    solids = [mf.Manifold(mf.Mesh(np.asarray(p.vertices, np.float32), np.asarray(p.faces, np.uint32)))
+    solids = [mf.Manifold(mf.Mesh64(np.asarray(p.vertices, np.float64), np.asarray(p.faces, np.uint64)))
               for p in pieces]
-    out = mf.Manifold.batch_boolean(solids, mf.OpType.Add).to_mesh()
+    out = mf.Manifold.batch_boolean(solids, mf.OpType.Add).to_mesh64()
     mesh = trimesh.Trimesh(np.asarray(out.vert_properties[:, :3], np.float64),
                            np.asarray(out.tri_verts, np.int64), process=True)
     if len(mesh.faces) == 0:
@@ -96,6 +98,54 @@ def closest_point_on_triangle(p: torch.Tensor, a: torch.Tensor, b: torch.Tensor,
     return out
 
 
+def _widening_search(p: torch.Tensor, lb: torch.Tensor, group_tri: torch.Tensor,
+                     group_index: torch.Tensor, *, first: int = 1, budget: int = 8_000_000) -> torch.Tensor:
+    """Exact nearest triangle among groups, searching groups in order of lower bound.
+
+    Args:
+        p: ``(n, 3)`` query points.
+        lb: ``(n, G)`` lower bound of each group's distance to each point.
+        group_tri: ``(G, S, 3, 3)`` triangles of each group (padded by repeats).
+        group_index: ``(G, S)`` index of each into the triangle table.
+    Returns ``(n,)`` triangle-table indices. Points whose next unsearched bound could
+    still beat their best distance are searched again with four times the groups.
+    """
+    G, S = group_index.shape
+    lb_sorted, order = lb.sort(dim=1)
+    out = torch.empty(len(p), dtype=torch.long, device=p.device)
+    todo = torch.arange(len(p), device=p.device)
+    m = min(first, G)
+    while len(todo):
+        step = max(1, budget // (m * S * 9))
+        unsure_all = []
+        for s in range(0, len(todo), step):
+            ids = todo[s:s + step]
+            sel = order[ids, :m]  # (n, m)
+            tri = group_tri[sel].flatten(1, 2)  # (n, m*S, 3, 3)
+            q = p[ids, None]
+            d = ((closest_point_on_triangle(q, tri[..., 0, :], tri[..., 1, :], tri[..., 2, :]) - q) ** 2).sum(-1)
+            best_d, best = d.min(dim=1)
+            out[ids] = group_index[sel].flatten(1).gather(1, best[:, None]).squeeze(1)
+            if m < G:
+                unsure_all.append(ids[lb_sorted[ids, m] ** 2 < best_d])
+        todo = torch.cat(unsure_all) if unsure_all else todo[:0]
+        m = min(4 * m, G)
+    return out
+
+
+def _bounding_boxes(group_tri: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(G, S, 3, 3)`` -> axis-aligned box centres ``(G, 3)`` and half extents ``(G, 3)``."""
+    verts = group_tri.reshape(len(group_tri), -1, 3)
+    return (verts.max(1) + verts.min(1)) / 2, (verts.max(1) - verts.min(1)) / 2
+
+
+def _box_lower_bound(p: torch.Tensor, centre: torch.Tensor, half: torch.Tensor) -> torch.Tensor:
+    """``p (n, 3)`` -> ``(n, G)`` distance from each point to each box (0 inside): a lower
+    bound on its distance to anything in the box."""
+    q = ((p[:, None] - centre[None]).abs() - half[None]).clamp_min(0)  # (n, G, 3)
+    return q.norm(dim=-1)
+
+
 def _clusters(tri: np.ndarray, leaf: int) -> list[np.ndarray]:
     """Split triangle indices by the median of centroids along the longest axis."""
     cen = tri.mean(axis=1)
@@ -129,13 +179,24 @@ class ObjectModel:
         self.name = name
         self.pieces = pieces
         self.mesh = union_of_pieces(pieces)
-        tri = self.mesh.triangles  # (T, 3, 3)
+        tri = self.mesh.triangles  # (T, 3, 3) the union's boundary
+        self._n_union = len(tri)
         groups = _clusters(tri, _LEAF)
         padded = np.stack([np.concatenate([g, np.full(_LEAF - len(g), g[0])]) for g in groups])  # (C, S)
         ctri = tri[padded]  # (C, S, 3, 3)
-        verts = ctri.reshape(len(groups), -1, 3)
-        centre = (verts.max(1) + verts.min(1)) / 2
-        radius = np.linalg.norm(verts - centre[:, None], axis=-1).max(1)
+        # the pieces' own triangles follow the union's in one table: (T + sum F_k, 3, 3),
+        # clustered per piece (a cluster never mixes pieces)
+        all_tri = np.concatenate([tri] + [p.triangles for p in pieces])
+        all_normals = np.concatenate([self.mesh.face_normals] + [p.face_normals for p in pieces])
+        piece_index, piece_of, offset = [], [], len(tri)
+        for k, p in enumerate(pieces):
+            for g in _clusters(p.triangles, _LEAF):
+                piece_index.append(offset + np.concatenate([g, np.full(_LEAF - len(g), g[0])]))
+                piece_of.append(k)
+            offset += len(p.faces)
+        piece_index = np.stack(piece_index)  # (Cp, S)
+        centre, half = _bounding_boxes(ctri)
+        pcentre, phalf = _bounding_boxes(all_tri[piece_index])
         # piece half-spaces, padded with always-satisfied planes (0.p - 1 <= 0)
         planes = []
         for p in pieces:
@@ -146,9 +207,10 @@ class ObjectModel:
         pl[..., 3] = -1.0
         for i, p in enumerate(planes):
             pl[i, : len(p)] = p
-        self._np = dict(triangles=tri, cluster_tri=ctri, cluster_centre=centre,
-                        cluster_radius=radius, cluster_index=padded, planes=pl,
-                        face_normals=self.mesh.face_normals)
+        self._np = dict(triangles=all_tri, face_normals=all_normals, cluster_tri=ctri, cluster_centre=centre,
+                        cluster_half=half, cluster_index=padded, piece_tri=all_tri[piece_index],
+                        piece_index=piece_index, piece_centre=pcentre, piece_half=phalf,
+                        piece_of=np.asarray(piece_of), planes=pl)
         self.device, self.dtype = torch.device("cpu"), dtype
         self.to(device=device, dtype=dtype)
 
@@ -184,12 +246,7 @@ class ObjectModel:
     def contains(self, points: torch.Tensor, scale: float | torch.Tensor = 1.0) -> torch.Tensor:
         """``points (..., 3)`` -> ``(...)`` bool, inside the union of pieces."""
         p = self._prepare(points) / _as_col(scale, points)
-        flat = p.reshape(-1, 3)
-        pl = self._t["planes"]  # (K, F, 4)
-        out = []
-        for chunk in flat.split(_CHUNK):
-            s = torch.einsum("kfi,ni->nkf", pl[..., :3], chunk) + pl[..., 3]  # (N, K, F)
-            out.append((s.amax(-1) <= 0).any(-1))
+        out = [(self._plane_values(c).amax(-1) <= 0).any(-1) for c in p.reshape(-1, 3).split(_CHUNK)]
         return torch.cat(out).reshape(p.shape[:-1])
 
     def closest(self, points: torch.Tensor, scale: float | torch.Tensor = 1.0
@@ -202,12 +259,12 @@ class ObjectModel:
         points = self._prepare(points)
         s = _as_col(scale, points)
         p = points / s
-        tri_idx = self._nearest_triangle(p.detach().reshape(-1, 3)).reshape(p.shape[:-1])
+        tri_idx, inside = self._nearest_triangle(p.detach().reshape(-1, 3))
+        tri_idx, inside = tri_idx.reshape(p.shape[:-1]), inside.reshape(p.shape[:-1])
         tri = self._t["triangles"][tri_idx]  # (..., 3, 3)
         c = closest_point_on_triangle(p, tri[..., 0, :], tri[..., 1, :], tri[..., 2, :])
         diff = p - c
         dist = torch.sqrt((diff * diff).sum(-1) + 1e-20)
-        inside = self.contains(p.detach())
         sign = torch.where(inside, 1.0, -1.0).to(p.dtype)
         fn = self._t["face_normals"][tri_idx]
         normal = torch.where((dist > 1e-7)[..., None], -sign[..., None] * diff / dist[..., None], fn)
@@ -217,31 +274,48 @@ class ObjectModel:
         """``points (..., 3)`` -> ``(...)``, positive inside, metres at ``scale``."""
         return self.closest(points, scale)[0]
 
-    def _nearest_triangle(self, p: torch.Tensor) -> torch.Tensor:
-        """``p (N, 3)`` -> ``(N,)`` index of the exact nearest union triangle (no grad)."""
+    def _nearest_triangle(self, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``p (N, 3)`` -> ``(index (N,) into the triangle table, inside (N,) bool)``, no grad.
+
+        Outside every piece, the nearest point of the union is the nearest point of the
+        nearest piece: candidates are clusters of piece triangles, lower-bounded by the
+        larger of their bounding box's distance and their piece's largest half-space
+        value (a convex piece is inside each of its face planes).
+        Inside, it is on the union's boundary: candidates are clusters of boundary
+        triangles, lower-bounded by their bounding boxes. Either way the nearest few
+        candidates by lower bound are searched exactly, widened until the next lower
+        bound cannot beat the best distance found.
+        """
         t = self._t
-        C = t["cluster_centre"].shape[0]
-        m = min(_NEAREST_CLUSTERS, C)
-        out = []
+        idx = torch.empty(len(p), dtype=torch.long, device=p.device)
+        inside = torch.empty(len(p), dtype=torch.bool, device=p.device)
         with torch.no_grad():
-            for chunk in p.split(_CHUNK):
-                lb = (torch.cdist(chunk, t["cluster_centre"]) - t["cluster_radius"]).clamp_min(0)  # (n, C)
-                lb_sorted, order = lb.sort(dim=1)
-                sel = order[:, :m]  # (n, m)
-                tri = t["cluster_tri"][sel].flatten(1, 2)  # (n, m*S, 3, 3)
-                q = chunk[:, None]
-                d = ((closest_point_on_triangle(q, tri[..., 0, :], tri[..., 1, :], tri[..., 2, :]) - q) ** 2).sum(-1)
-                best_d, best = d.min(dim=1)
-                idx = t["cluster_index"][sel].flatten(1)[torch.arange(len(chunk)), best]
-                if m < C:  # verify: no unvisited cluster can hold a closer triangle
-                    unsure = lb_sorted[:, m] ** 2 < best_d
-                    if unsure.any():
-                        idx[unsure] = self._brute_force_nearest(chunk[unsure])
-                out.append(idx)
-        return torch.cat(out) if out else torch.zeros(0, dtype=torch.long, device=p.device)
+            for start in range(0, len(p), _CHUNK):
+                chunk = p[start:start + _CHUNK]
+                lb_piece = self._plane_values(chunk).amax(-1)  # (n, K): > 0 outside that piece
+                ins = (lb_piece <= 0).any(-1)
+                out_idx = torch.empty(len(chunk), dtype=torch.long, device=p.device)
+                if (~ins).any():
+                    q = chunk[~ins]
+                    box = _box_lower_bound(q, t["piece_centre"], t["piece_half"])  # (n, Cp)
+                    lb = torch.maximum(box, lb_piece[~ins][:, t["piece_of"]])
+                    out_idx[~ins] = _widening_search(q, lb, t["piece_tri"], t["piece_index"])
+                if ins.any():
+                    q = chunk[ins]
+                    lb = _box_lower_bound(q, t["cluster_centre"], t["cluster_half"])
+                    out_idx[ins] = _widening_search(q, lb, t["cluster_tri"], t["cluster_index"])
+                idx[start:start + len(chunk)] = out_idx
+                inside[start:start + len(chunk)] = ins
+        return idx, inside
+
+    def _plane_values(self, p: torch.Tensor) -> torch.Tensor:
+        """``p (n, 3)`` -> ``(n, K, F)`` signed plane values of every piece face (> 0: outside it)."""
+        pl = self._t["planes"]
+        return torch.einsum("kfi,ni->nkf", pl[..., :3], p) + pl[..., 3]
 
     def _brute_force_nearest(self, p: torch.Tensor) -> torch.Tensor:
-        tri = self._t["triangles"]
+        """Reference: index of the nearest union-boundary triangle by exhaustive search."""
+        tri = self._t["triangles"][: self._n_union]
         out = []
         for chunk in p.split(max(1, 2_000_000 // len(tri))):
             q = chunk[:, None]
@@ -265,7 +339,7 @@ class ObjectModel:
         dense, face = sample_surface(self.mesh, oversample * n, seed=seed)
         dense_t = torch.as_tensor(dense, dtype=self.dtype, device=self.device)
         idx = farthest_point_sampling(dense_t, n, seed=seed)
-        normals = self._t["face_normals"][torch.as_tensor(face, device=self.device)[idx]]
+        normals = self._t["face_normals"][: self._n_union][torch.as_tensor(face, device=self.device)[idx]]
         return dense_t[idx] * scale, normals
 
     def scaled_pieces(self, scale: float) -> list[trimesh.Trimesh]:

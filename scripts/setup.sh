@@ -1,0 +1,11 @@
+#!/usr/bin/env bash
+# Create .venv and install dgtr-bench into it. torch goes first, pinned to a CPU-capable
+# release: a bare `torch` requirement in a fresh venv may pull a multi-GB CUDA build.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+[ -x .venv/bin/python ] || "$PY" -m venv .venv
+. .venv/bin/activate
+python -m pip install -q --upgrade pip >/dev/null 2>&1 || true
+python -c "import torch" 2>/dev/null || python -m pip install -q "torch==2.13.*"
+python -m pip install -q -e ".[test]"

@@ -1,0 +1,55 @@
+"""Shared fixtures. Tests that need the real DexGraspNet sample skip when it is absent."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+# One intra-op thread: the suite is many small tensor ops, where OpenMP threads only add
+# barrier waits, and on a shared 2-core machine they make it 10x slower.
+torch.set_num_threads(1)
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared" / "dexgraspnet_sample"
+
+
+@pytest.fixture(scope="session")
+def shared_sample() -> Path:
+    if not (SHARED / "dataset").is_dir():
+        pytest.skip(f"real DexGraspNet sample not found at {SHARED}")
+    return SHARED
+
+
+@pytest.fixture(scope="session")
+def hand64():
+    from dgtr.hand.model import HandModel
+
+    return HandModel(dtype=torch.float64)
+
+
+@pytest.fixture(scope="session")
+def hand32():
+    from dgtr.hand.model import HandModel
+
+    return HandModel(dtype=torch.float32)
+
+
+@pytest.fixture(autouse=True)
+def _isolated_cache(tmp_path_factory, monkeypatch):
+    """Never touch the user's ~/.cache from tests."""
+    monkeypatch.setenv("DGTR_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
+
+
+def random_joints(n: int, *, seed: int = 0, dtype=torch.float64) -> torch.Tensor:
+    from dgtr.hand.joints import joint_limits
+
+    lo, hi = joint_limits(dtype=dtype)
+    g = torch.Generator().manual_seed(seed)
+    return lo + torch.rand(n, 22, generator=g, dtype=dtype) * (hi - lo)
+
+
+def random_rotations(n: int, *, seed: int = 0, dtype=torch.float64) -> torch.Tensor:
+    from dgtr.geometry.rotations import quaternion_to_matrix
+
+    g = torch.Generator().manual_seed(seed)
+    return quaternion_to_matrix(torch.randn(n, 4, generator=g, dtype=dtype))
