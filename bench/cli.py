@@ -55,12 +55,64 @@ def _run_inspect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_run(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--dataset", required=True,
+                   help="dexgraspnet:PATH (a DexGraspNet-layout folder) or mini (the bundled benchmark)")
+    p.add_argument("--methods", required=True, help="comma-separated method names, e.g. gt or dgtr,ddg")
+    p.add_argument("--protocol", default="dexgraspnet", help="hold-test preset: dexgraspnet (default) or dexgraspbench")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
+                   help="override one protocol parameter (repeatable), e.g. --set timestep=0.001")
+    p.add_argument("--grasps-per-object", type=int, default=None, metavar="K",
+                   help="evaluate the first K grasps per object (default: all)")
+    p.add_argument("--max-objects", type=int, default=None, metavar="N", help="the first N objects by code")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=None, help="simulation processes (default: all cores)")
+    p.add_argument("--out", type=Path, required=True, help="output folder (summary.csv, grasps.csv, objects.csv, manifest.json)")
+
+
+def _parse_overrides(items: list[str]) -> dict:
+    import ast
+
+    out = {}
+    for item in items:
+        key, eq, value = item.partition("=")
+        if not eq or not key:
+            raise ValueError(f"--set {item!r}: expected FIELD=VALUE")
+        try:
+            out[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            out[key] = value  # a bare word, e.g. --set cone=elliptic
+    return out
+
+
+def _run_run(args: argparse.Namespace) -> int:
+    from bench.run import SUMMARY_COLUMNS, run_benchmark
+
+    for name, v in (("--grasps-per-object", args.grasps_per_object), ("--max-objects", args.max_objects),
+                    ("--workers", args.workers)):
+        if v is not None and v < 1:
+            raise ValueError(f"{name}: expected a positive integer, got {v}")
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    if not methods:
+        raise ValueError("--methods: give at least one method name")
+    rows = run_benchmark(dataset=args.dataset, methods=methods, protocol=args.protocol,
+                         protocol_overrides=_parse_overrides(args.overrides),
+                         grasps_per_object=args.grasps_per_object, max_objects=args.max_objects,
+                         seed=args.seed, workers=args.workers, out=args.out, progress=sys.stderr.isatty())
+    print(" | ".join(SUMMARY_COLUMNS))
+    for r in rows:
+        print(" | ".join(f"{r[c]:.2f}" if isinstance(r[c], float) else str(r[c]) for c in SUMMARY_COLUMNS))
+    print(f"wrote {args.out}/summary.csv, grasps.csv, objects.csv, manifest.json")
+    return 0
+
+
 def _fmt(x, nd: int) -> str:
     return "" if x is None else f"{x:.{nd}f}"
 
 
 COMMANDS = {
     "inspect": ("show what a dataset folder holds: objects, grasps, scales, problems", _add_inspect, _run_inspect),
+    "run": ("evaluate methods on a dataset: MuJoCo six-direction test, Q1, Pen, diversity", _add_run, _run_run),
 }
 
 
@@ -85,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         return args._run(args)
-    except (ValueError, FileNotFoundError, ImportError) as e:
+    except (ValueError, KeyError, TypeError, FileNotFoundError, ImportError) as e:
         # Errors the user can act on: one clear line, no traceback. Everything else raises.
         print(f"bench {args.command}: error: {e}", file=sys.stderr)
         return 1

@@ -249,6 +249,16 @@ class ObjectModel:
         out = [(self._plane_values(c).amax(-1) <= 0).any(-1) for c in p.reshape(-1, 3).split(_CHUNK)]
         return torch.cat(out).reshape(p.shape[:-1])
 
+    def distance_lower_bound(self, points: torch.Tensor, scale: float | torch.Tensor = 1.0) -> torch.Tensor:
+        """``points (..., 3)`` -> ``(...)`` a cheap lower bound on the distance to the object
+        (0 inside): the smallest over pieces of the largest face-plane value. Use it to skip
+        exact queries for points known to be far (``signed_distance <= -bound``)."""
+        p = self._prepare(points)
+        s = _as_col(scale, p)
+        q = (p / s).reshape(-1, 3)
+        out = [self._plane_values(c).amax(-1).amin(-1).clamp_min(0) for c in q.split(_CHUNK)]
+        return torch.cat(out).reshape(p.shape[:-1]) * s[..., 0]
+
     def closest(self, points: torch.Tensor, scale: float | torch.Tensor = 1.0
                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``points (..., 3)`` -> ``(signed_distance (...), nearest surface point (..., 3),

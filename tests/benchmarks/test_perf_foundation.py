@@ -51,7 +51,7 @@ def test_object_signed_distance_1m_points(benchmark):
     obj = _object()
     n = 20_000 if benchmark.disabled else 1_000_000  # the untimed smoke run stays short
     pts = torch.rand(n, 3) * 2 - 1  # the normalised object's bounding cube
-    out = benchmark.pedantic(obj.signed_distance, args=(pts,), rounds=3, iterations=1)
+    out = benchmark.pedantic(obj.signed_distance, args=(pts,), rounds=1, iterations=1)
     assert out.shape == (n,)
 
 
@@ -63,5 +63,5 @@ def test_object_signed_distance_1m_points_near_surface(benchmark):
     surf, _ = obj.surface_points(4096)
     g = torch.Generator().manual_seed(0)
     pts = surf[torch.randint(4096, (n,), generator=g)] + 0.05 * torch.randn(n, 3, generator=g)
-    out = benchmark.pedantic(obj.signed_distance, args=(pts,), rounds=3, iterations=1)
+    out = benchmark.pedantic(obj.signed_distance, args=(pts,), rounds=1, iterations=1)
     assert out.shape == (n,)

@@ -1,0 +1,210 @@
+"""``bench run``: evaluate methods on a dataset with the MuJoCo judge and the paper's metrics.
+
+Writes, under ``--out DIR``:
+
+- ``summary.csv``: one row per method, columns :data:`SUMMARY_COLUMNS` (percentages 0-100).
+- ``grasps.csv``: one row per grasp (object, scale, grasp index, every metric, the six
+  per-direction outcomes, the failure reason). Appended object by object, so a crash
+  loses at most the object in flight.
+- ``objects.csv``: one row per (method, object): counts, means and diversity.
+- ``manifest.json``: the command's arguments, the protocol's every parameter, git
+  commit, package versions, seed, timings.
+
+Aggregation: ``q1``, ``pen_cm`` are means over grasps; ``eta_np``, ``eta_tb``,
+``success_any``, ``success_all`` are % of grasps; ``delta_*`` are per-object occupancies
+averaged over objects. A grasp with non-finite values counts as failed everywhere
+(Q1 = 0, not non-penetrating, not held) and is left out of the Pen mean.
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+__all__ = ["run_benchmark", "SUMMARY_COLUMNS", "open_dataset"]
+
+SUMMARY_COLUMNS = ["method", "protocol", "n_objects", "n_grasps", "q1", "pen_cm", "eta_np", "eta_tb",
+                   "success_any", "success_all", "delta_t", "delta_r", "delta_q"]
+DIRECTIONS = ["+x", "-x", "+y", "-y", "+z", "-z"]
+
+
+def open_dataset(spec: str):
+    """``dexgraspnet:PATH`` or a plain ``PATH`` -> :class:`DexGraspNetDataset`."""
+    from dgtr.data.dexgraspnet import DexGraspNetDataset
+
+    kind, _, rest = spec.partition(":")
+    if rest and kind == "dexgraspnet":
+        return DexGraspNetDataset(rest)
+    if spec == "mini":
+        raise ValueError("--dataset mini: the bundled mini benchmark is not built yet (the [data] issue "
+                         "adds it); use --dataset dexgraspnet:PATH")
+    if rest and len(kind) > 1:
+        raise ValueError(f"--dataset {spec!r}: unknown kind {kind!r}; expected dexgraspnet:PATH or mini")
+    return DexGraspNetDataset(spec)
+
+
+def _git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                              cwd=Path(__file__).parent, timeout=10).stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def _versions() -> dict[str, str]:
+    import importlib.metadata as md
+
+    out = {"python": platform.python_version()}
+    for pkg in ("torch", "mujoco", "numpy", "scipy", "trimesh", "pytorch_kinematics", "dgtr-bench"):
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            out[pkg] = "absent"
+    return out
+
+
+def _finite(grasps) -> np.ndarray:
+    B = len(grasps)
+    ok = torch.ones(B, dtype=torch.bool)
+    for x in (grasps.translation, grasps.rotation, grasps.joints, grasps.scale):
+        ok &= torch.isfinite(x.reshape(B, -1)).all(1)
+    return ok.numpy()
+
+
+def _evaluate_object(obj, grasps, *, hand, pool, protocol, object_points):
+    """Per-grasp metrics of one object's grasps: dict of (B,) / (B, 6) arrays."""
+    from sim_eval.metrics.penetration import penetration_cm
+    from sim_eval.metrics.q1 import q1
+
+    B = len(grasps)
+    hold = pool.run(obj, grasps, protocol=protocol)
+    ok = _finite(grasps)
+    pen = np.full(B, np.nan)
+    q = np.zeros(B)
+    if ok.any():
+        idx = torch.as_tensor(np.flatnonzero(ok))
+        good = grasps[idx]
+        pen[ok] = penetration_cm(hand, obj, good, object_points=object_points)
+        q[ok] = q1(hand, obj, good, penetration_m=pen[ok] / 100.0)
+    return dict(q1=q, pen_cm=pen, held=hold.held, displacement=hold.displacement,
+                rotation_deg=hold.rotation_deg, reason=hold.grasp_reason, seconds=hold.seconds)
+
+
+def run_benchmark(*, dataset: str, methods: list[str], protocol: str = "dexgraspnet",
+                  protocol_overrides: dict | None = None, grasps_per_object: int | None = None,
+                  max_objects: int | None = None, seed: int = 0, workers: int | None = None,
+                  out: str | Path, progress: bool = True) -> list[dict]:
+    """Run the benchmark; returns the summary rows (also written to ``out``)."""
+    from baselines.registry import get_method
+    from dgtr.hand.model import HandModel
+    from sim_eval.metrics.diversity import diversity_metrics
+    from sim_eval.metrics.penetration import PEN_POINTS, eta_np, eta_tb
+    from sim_eval.physics.pool import HoldTestPool
+    from sim_eval.physics.protocol import get_protocol
+
+    t_start = time.time()
+    ds = open_dataset(dataset)
+    proto = get_protocol(protocol, **(protocol_overrides or {}))
+    method_objs = [get_method(m) for m in methods]  # unknown names fail before any work
+    codes = ds.codes[:max_objects] if max_objects else ds.codes
+    if not codes:
+        raise ValueError(f"{dataset}: no objects to evaluate")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    manifest = dict(command=sys.argv, dataset=dataset, methods=methods, protocol=proto.to_dict(),
+                    grasps_per_object=grasps_per_object, max_objects=max_objects, seed=seed,
+                    workers=workers, objects=codes, git_commit=_git_commit(), versions=_versions(),
+                    started=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=2, default=str))
+
+    grasp_cols = (["method", "object", "scale", "grasp_index", "q1", "pen_cm", "success_any", "success_all"]
+                  + [f"held_{d}" for d in DIRECTIONS] + [f"disp_m_{d}" for d in DIRECTIONS]
+                  + [f"rot_deg_{d}" for d in DIRECTIONS] + ["reason"])
+    object_cols = ["method", "object", "n_grasps", "q1", "pen_cm", "success_any", "success_all", "delta_t",
+                   "delta_r", "delta_q", "joint_std", "pca_diversity", "sim_seconds"]
+    gfile = (out / "grasps.csv").open("w", newline="")
+    ofile = (out / "objects.csv").open("w", newline="")
+    gw, ow = csv.writer(gfile), csv.writer(ofile)
+    gw.writerow(grasp_cols)
+    ow.writerow(object_cols)
+    hand = HandModel()
+    per_method: dict[str, dict[str, list]] = {m: dict(q1=[], pen=[], any=[], all=[], dt=[], dr=[], dq=[])
+                                             for m in methods}
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(codes) * len(methods), desc="bench run", unit="obj", file=sys.stderr)
+    try:
+        with HoldTestPool(workers=workers) as pool:
+            for code in codes:
+                obj = ds.load_object(code)
+                object_points, _ = obj.surface_points(PEN_POINTS, seed=seed)
+                for name, method in zip(methods, method_objs):
+                    grasps = method.predict(ds, code, k=grasps_per_object, seed=seed)
+                    if len(grasps) == 0:
+                        if bar:
+                            bar.update(1)
+                        continue
+                    r = _evaluate_object(obj, grasps, hand=hand, pool=pool, protocol=proto,
+                                         object_points=object_points)
+                    s_any, s_all = r["held"].any(1), r["held"].all(1)
+                    div = diversity_metrics(grasps) if _finite(grasps).all() else \
+                        diversity_metrics(grasps[torch.as_tensor(np.flatnonzero(_finite(grasps)))])
+                    scales = grasps.scale.double().numpy()
+                    for b in range(len(grasps)):
+                        gw.writerow([name, code, f"{scales[b]:.6g}", b, f"{r['q1'][b]:.6f}", f"{r['pen_cm'][b]:.6f}",
+                                     int(s_any[b]), int(s_all[b])] + [int(x) for x in r["held"][b]]
+                                    + [f"{x:.6f}" for x in r["displacement"][b]]
+                                    + [f"{x:.3f}" for x in r["rotation_deg"][b]] + [r["reason"][b]])
+                    ow.writerow([name, code, len(grasps), f"{r['q1'].mean():.6f}", f"{np.nanmean(r['pen_cm']):.6f}",
+                                 f"{100 * s_any.mean():.3f}", f"{100 * s_all.mean():.3f}"]
+                                + [f"{div[k]:.4f}" for k in ("delta_t", "delta_r", "delta_q", "joint_std",
+                                                              "pca_diversity")] + [f"{r['seconds']:.2f}"])
+                    gfile.flush()
+                    ofile.flush()
+                    acc = per_method[name]
+                    acc["q1"].append(r["q1"])
+                    acc["pen"].append(r["pen_cm"])
+                    acc["any"].append(s_any)
+                    acc["all"].append(s_all)
+                    acc["dt"].append(div["delta_t"])
+                    acc["dr"].append(div["delta_r"])
+                    acc["dq"].append(div["delta_q"])
+                    if bar:
+                        bar.update(1)
+    finally:
+        gfile.close()
+        ofile.close()
+        if bar:
+            bar.close()
+
+    rows = []
+    for name in methods:
+        acc = per_method[name]
+        if not acc["q1"]:
+            continue
+        q, pen = np.concatenate(acc["q1"]), np.concatenate(acc["pen"])
+        pen_np = np.where(np.isnan(pen), np.inf, pen)  # an invalid grasp is not non-penetrating
+        rows.append(dict(method=name, protocol=proto.name, n_objects=len(acc["q1"]), n_grasps=len(q),
+                         q1=q.mean(), pen_cm=np.nanmean(pen), eta_np=eta_np(pen_np), eta_tb=eta_tb(q),
+                         success_any=100 * np.concatenate(acc["any"]).mean(),
+                         success_all=100 * np.concatenate(acc["all"]).mean(),
+                         delta_t=np.mean(acc["dt"]), delta_r=np.mean(acc["dr"]), delta_q=np.mean(acc["dq"])))
+    with (out / "summary.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, SUMMARY_COLUMNS)
+        w.writeheader()
+        for row in rows:
+            w.writerow({k: (f"{v:.4f}" if isinstance(v, (float, np.floating)) else v) for k, v in row.items()})
+    manifest["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    manifest["seconds"] = round(time.time() - t_start, 1)
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=2, default=str))
+    return rows

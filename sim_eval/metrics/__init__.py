@@ -1,0 +1,1 @@
+"""Grasp metrics: Q1, penetration, diversity."""

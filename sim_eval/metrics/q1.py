@@ -1,0 +1,124 @@
+"""Q1 (Ferrari-Canny), following DGTR's evaluation protocol.
+
+Per grasp (all choices below are the protocol's, written down so a number can be checked):
+
+1. Contacts: for each of the hand's 17 links, its surface point deepest into the
+   object, or if none is inside, nearest to it (hand surface points: the
+   :class:`~dgtr.hand.model.HandModel`'s 1,024). A link contributes a contact if that
+   point is within :data:`CONTACT_THRESHOLD` (1 cm) of the object surface. One contact
+   per link.
+2. Contact point = the nearest object surface point, with its outward normal ``n``.
+3. Friction cone, mu = 1, 8 edges: ``f_j = -n + mu (cos t_j u + sin t_j v)``,
+   ``t_j = 2 pi j / 8``, where ``(u, v)`` complete ``n`` to an orthonormal frame
+   (forces push into the object; the sign does not change Q1).
+4. Wrenches ``[f, 10 (p x f)]`` about the object frame's origin (the normalised
+   object's centre), plus the zero wrench.
+5. Q1 = the smallest distance from the origin to a facet of the wrenches' convex hull
+   (scipy / qhull), capped at 1. Q1 = 0 when the hull is degenerate (qhull fails,
+   e.g. fewer than 7 affinely independent wrenches), when the origin is not strictly
+   inside, or when the grasp penetrates the object by ``>= 5 mm``.
+
+Arrays: ``B`` grasps, ``L`` links.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from scipy.spatial import ConvexHull, QhullError
+
+__all__ = ["q1_from_contacts", "grasp_contacts", "q1", "CONTACT_THRESHOLD", "FRICTION", "N_CONE_EDGES",
+           "TORQUE_SCALE", "PENETRATION_LIMIT"]
+
+CONTACT_THRESHOLD = 0.01  # m
+FRICTION = 1.0
+N_CONE_EDGES = 8
+TORQUE_SCALE = 10.0
+PENETRATION_LIMIT = 0.005  # m
+
+
+def grasp_contacts(hand, obj, grasps, *, threshold: float = CONTACT_THRESHOLD, chunk: int = 64
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One contact per link (see module doc).
+
+    Returns ``points (B, L, 3)`` on the object surface (object frame, metres),
+    ``normals (B, L, 3)`` outward, and ``valid (B, L)`` bool (within ``threshold``).
+    """
+    pts, nrm, ok = [], [], []
+    L = hand.num_links
+    with torch.no_grad():
+        for i in range(0, len(grasps), chunk):
+            g = grasps[i:i + chunk].to(device=hand.device, dtype=hand.dtype)
+            T = hand.link_poses(g)
+            p = hand.surface_points(T)  # (b, N, 3)
+            scale = g.scale[:, None].to(obj.dtype)
+            pq = p.to(obj.dtype)
+            # Exact distances only where they can matter: a point whose cheap lower bound
+            # is past the threshold has sd <= -bound < -threshold, so it can neither make
+            # its link valid nor beat a point that does.
+            lb = obj.distance_lower_bound(pq, scale)  # (b, N)
+            near = lb <= threshold
+            sd = -lb
+            if near.any():
+                sd = sd.clone()
+                sd[near] = obj.signed_distance(pq[near], scale.expand_as(lb)[near])
+            # per link: the deepest (largest signed distance) surface point
+            b, N = sd.shape
+            link = hand.surface_link.to(sd.device).expand(b, N)
+            best = sd.new_full((b, L), -torch.inf).scatter_reduce(1, link, sd, reduce="amax")  # (b, L)
+            is_best = sd == best.gather(1, link)
+            # index of the (first) best point of each link
+            cand = torch.where(is_best, torch.arange(N, device=sd.device).expand(b, N), N)
+            first = torch.full((b, L), N, device=sd.device, dtype=torch.long).scatter_reduce(
+                1, link, cand, reduce="amin")  # (b, L)
+            sel = p.gather(1, first.clamp_max(N - 1)[..., None].expand(b, L, 3))  # (b, L, 3)
+            _, c, n = obj.closest(sel.to(obj.dtype), g.scale[:, None, None].to(obj.dtype).squeeze(-1))
+            pts.append(c.double().cpu().numpy())
+            nrm.append(n.double().cpu().numpy())
+            ok.append((best > -threshold).cpu().numpy())
+    return np.concatenate(pts), np.concatenate(nrm), np.concatenate(ok)
+
+
+def _cone_edges(normals: np.ndarray, mu: float, k: int) -> np.ndarray:
+    """``normals (M, 3)`` outward -> ``(M, k, 3)`` friction cone edges pushing inward."""
+    n = normals / np.linalg.norm(normals, axis=1, keepdims=True)
+    helper = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+    u = np.cross(n, helper)
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    v = np.cross(n, u)
+    theta = 2 * math.pi * np.arange(k) / k
+    return -n[:, None] + mu * (np.cos(theta)[None, :, None] * u[:, None] + np.sin(theta)[None, :, None] * v[:, None])
+
+
+def q1_from_contacts(points: np.ndarray, normals: np.ndarray, *, mu: float = FRICTION,
+                     n_edges: int = N_CONE_EDGES, torque_scale: float = TORQUE_SCALE) -> float:
+    """Q1 of one contact set: ``points (M, 3)``, outward ``normals (M, 3)``, object frame.
+
+    Returns a value in ``[0, 1]`` (see module doc for the zero cases).
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+    if len(points) == 0:
+        return 0.0
+    f = _cone_edges(normals, mu, n_edges).reshape(-1, 3)  # (M k, 3)
+    p = np.repeat(points, n_edges, axis=0)
+    w = np.concatenate([f, torque_scale * np.cross(p, f)], axis=1)  # (M k, 6)
+    w = np.concatenate([w, np.zeros((1, 6))])
+    try:
+        hull = ConvexHull(w)
+    except (QhullError, ValueError):  # degenerate: flat in some wrench direction
+        return 0.0
+    offsets = hull.equations[:, -1]  # n . x + offset <= 0 inside, |n| = 1
+    if not (offsets < -1e-12).all():
+        return 0.0
+    return float(min(1.0, (-offsets).min()))
+
+
+def q1(hand, obj, grasps, *, penetration_m: np.ndarray | None = None, **kw) -> np.ndarray:
+    """``(B,)`` Q1 of each grasp. ``penetration_m (B,)``, if given, zeroes grasps at >= 5 mm."""
+    points, normals, valid = grasp_contacts(hand, obj, grasps, **kw)
+    out = np.array([q1_from_contacts(points[b][valid[b]], normals[b][valid[b]]) for b in range(len(points))])
+    if penetration_m is not None:
+        out[np.asarray(penetration_m) >= PENETRATION_LIMIT] = 0.0
+    return out

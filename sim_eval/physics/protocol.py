@@ -1,0 +1,248 @@
+"""Hold-test protocols: one frozen dataclass, named presets, every field overridable.
+
+    protocol = get_protocol("dexgraspnet", timestep=0.001)   # a preset with overrides
+    manifest["protocol"] = protocol.to_dict()                  # serialisable for a run record
+
+Two presets (:data:`PRESETS`):
+
+``dexgraspnet`` (default) -- DexGraspNet's Isaac Gym six-direction test, in MuJoCo:
+    the hand starts at the grasp's joints and its position actuators target the joints
+    *pre-squeezed* toward the object (:mod:`sim_eval.physics.squeeze`); the object is
+    free, density 500 kg/m^3; a 9.8 m/s^2 load along each of +-x, +-y, +-z of the object
+    frame for 100/60 s; success = still touching the hand and within 2 cm / 15 deg of
+    where the squeeze alone settled it. Grasps penetrating the object by more than 5 mm
+    fail before any simulation.
+
+``dexgraspbench`` -- DexGraspBench's closing-then-force test: the hand starts at a
+    pre-grasp (joints x 0.9), its targets are interpolated through the grasp to a
+    squeeze pose (joints x 1.1), then 10 N per kg of object mass (object fixed at
+    0.1 kg, so 1 N) is held for 2 s in each direction; success = moved < 5 cm and
+    rotated < 15 deg; friction 0.6.
+
+Why the MuJoCo numbers are what they are (measured on the 1,141 shared DexGraspNet
+grasps, see ``sim_eval/physics/README.md``):
+
+- ``margin = 0``: MuJoCo 4 detects a pair within ``margin + gap`` but only pushes
+  within ``margin``; any positive margin makes objects hover on a cushion.
+- ``kp`` with the MJCF torque limits (``forcerange``): the squeeze targets lie beyond
+  the contact, so the actuators sit at their torque limit -- the limit, not ``kp``,
+  sets the grip force. Without the limits a stiff ``kp`` sinks fingers 1-2 cm into
+  the object and throws it.
+- ``kp`` and ``timestep`` go together: a finger joint (armature 1 g m^2) under
+  ``kp`` oscillates at ``sqrt(kp / 0.001)`` rad/s and the semi-implicit step is stable
+  only for ``omega * dt < 2``: kp 1000 needs dt <= 1 ms (at 1/240 s it diverges);
+  ``kp = 200`` with ``dt = 2 ms`` gives ``omega dt = 0.9`` and, because the actuators
+  are saturated anyway, the same grip at half the steps.
+- ``cone = elliptic`` with ``impratio = 10``: elliptic cones are MuJoCo's exact
+  Coulomb model and a high impratio makes friction nearly hard (little creep), which
+  is what a PhysX-style high-friction hold needs. ``condim = 4`` adds torsional
+  friction so an object pinched between two fingertips does not spin about the
+  contact axis.
+- ``noslip_iterations = 10``: MuJoCo's friction is a soft constraint, so a held object
+  creeps (about 0.5 mm/s and 3 deg/s under gravity, measured) and long holds drift past
+  the 2 cm / 15 deg limits; the no-slip post-solver removes that creep. On 60 shared
+  grasps (12 per object) it raised success_all from 77% to 88%; a longer settle
+  (0.6 s) or stiffer contacts (solref 0.005) did not help (78%, 77%).
+- ``multiccd = False``: one contact per convex pair instead of several -- fewer
+  contacts, cheaper steps (mj_step 10-40% faster on the shared objects).
+- ``friction = 3.0`` for DexGraspNet (its PhysX value), ``0.6`` for DexGraspBench.
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+from typing import Any, Mapping
+
+__all__ = ["Protocol", "PRESETS", "DIRECTIONS", "get_protocol", "UnknownProtocolError"]
+
+#: The six load directions in the object frame, in this order everywhere: (6, 3).
+DIRECTIONS: tuple[tuple[float, float, float], ...] = (
+    (1.0, 0.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0),
+    (0.0, -1.0, 0.0), (0.0, 0.0, 1.0), (0.0, 0.0, -1.0),
+)
+DIRECTION_NAMES = ("+x", "-x", "+y", "-y", "+z", "-z")
+
+
+class UnknownProtocolError(KeyError):
+    """A protocol name that is not in :data:`PRESETS`."""
+
+    def __str__(self) -> str:  # KeyError would quote the whole message
+        return str(self.args[0])
+
+
+@dataclasses.dataclass(frozen=True)
+class Protocol:
+    """Every parameter of one hold test (see the module doc for the reasons).
+
+    Closing (how the actuator targets are made):
+        closing: ``"squeeze_gradient"`` (DexGraspNet: start at the grasp, targets one
+            gradient step into the object) or ``"pregrasp_squeeze"`` (DexGraspBench:
+            start at ``pregrasp_factor * joints``, targets ramp to the grasp, then to
+            ``squeeze_factor * joints`` over ``close_time``).
+        squeeze_threshold: m; a link's deepest/nearest hand point counts if it is
+            within this distance of the object.
+        squeeze_distance: m; how far that point's target lies inside the object.
+        squeeze_step: the gradient step size on the joints (DexGraspNet: 500).
+    Simulation:
+        timestep: s. integrator: MuJoCo integrator name. solver, iterations,
+            ls_iterations: MuJoCo solver settings.
+        friction: sliding coefficient (hand and object; MuJoCo takes the max).
+        torsional_friction: m, used when ``condim >= 4``.
+        condim: 3 (no torsion) or 4 (torsional friction) or 6.
+        cone: ``"elliptic"`` or ``"pyramidal"``. impratio: friction-to-normal
+            impedance ratio.
+        solref: contact (timeconst s, dampratio). solimp: contact impedance
+            (dmin, dmax, width m) -- MuJoCo's defaults.
+        noslip_iterations: MuJoCo's no-slip post-solver; > 0 removes the creep that
+            soft friction constraints otherwise allow under a steady load.
+        multiccd: several contacts per convex pair (MuJoCo 4's default) instead of one.
+        kp: position-actuator stiffness, N m/rad. kv: actuator damping N m s/rad.
+        force_limit_scale: multiplies the MJCF's per-joint torque limits (``None``:
+            no torque limits at all -- documented as a bad idea).
+        hand_self_collision: whether non-adjacent hand links collide with each other.
+        object_density: kg/m^3, or ``None`` when ``object_mass`` is given.
+        object_mass: kg, fixed total mass (density set to match), or ``None``.
+    Phases:
+        settle_time: s without load (the squeeze alone), shared by all directions.
+        close_time: s of closing (``pregrasp_squeeze`` only; part of the settle).
+        hold_time: s of load per direction.
+        load_per_kg: N/kg applied to the object along each direction (9.8 is gravity:
+            the hand's gravity is compensated, so gravity on the object alone is this
+            force at its centre of mass).
+    Success:
+        max_displacement: m; max_rotation_deg: deg, of the object relative to its
+            settled pose. require_contact: the object must touch the hand at the end.
+        penetration_gate: m; grasps whose start pose penetrates deeper fail
+            ("penetration") without simulation; ``None`` disables the gate.
+        penetration_points: object surface points used by the gate.
+    Speed:
+        check_every: steps between checks of the failure criteria.
+        early_exit: stop a direction as soon as it has clearly failed (moved beyond
+            ``max_displacement`` / rotated beyond ``max_rotation_deg``, or lost contact
+            for ``lost_contact_time``).
+        lost_contact_time: s without any hand-object contact that counts as lost.
+        early_success: stop a direction early as held once, for ``early_success_time``
+            s in a row, the object touches the hand and its pose error *extrapolated to
+            the end of the hold at its current linear and angular speed* stays under
+            ``early_success_margin`` x the limits. MuJoCo's soft contacts never come
+            fully to rest (a held object creeps at ~0.5 mm/s and a few deg/s), so a
+            plain at-rest test never fires; the extrapolation bounds the creep. The
+            validation script reports its agreement with full-length runs.
+    """
+
+    name: str = "dexgraspnet"
+    closing: str = "squeeze_gradient"
+    squeeze_threshold: float = 0.001
+    squeeze_distance: float = 0.001
+    squeeze_step: float = 500.0
+    pregrasp_factor: float = 0.9
+    squeeze_factor: float = 1.1
+    timestep: float = 0.002
+    integrator: str = "implicitfast"
+    solver: str = "Newton"
+    iterations: int = 50
+    ls_iterations: int = 20
+    friction: float = 3.0
+    torsional_friction: float = 0.005
+    condim: int = 4
+    cone: str = "elliptic"
+    impratio: float = 10.0
+    solref: tuple[float, float] = (0.02, 1.0)
+    solimp: tuple[float, float, float] = (0.9, 0.95, 0.001)
+    noslip_iterations: int = 10
+    multiccd: bool = False
+    kp: float = 200.0
+    kv: float = 0.0
+    force_limit_scale: float | None = 1.0
+    hand_self_collision: bool = True
+    object_density: float | None = 500.0
+    object_mass: float | None = None
+    settle_time: float = 0.3
+    close_time: float = 0.0
+    hold_time: float = 100.0 / 60.0
+    load_per_kg: float = 9.8
+    max_displacement: float = 0.02
+    max_rotation_deg: float = 15.0
+    require_contact: bool = True
+    penetration_gate: float | None = 0.005
+    penetration_points: int = 4096
+    check_every: int = 10
+    early_exit: bool = True
+    lost_contact_time: float = 0.1
+    early_success: bool = True
+    early_success_time: float = 0.25
+    early_success_margin: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.closing not in ("squeeze_gradient", "pregrasp_squeeze"):
+            raise ValueError(f"closing: expected 'squeeze_gradient' or 'pregrasp_squeeze', got {self.closing!r}")
+        if self.cone not in ("elliptic", "pyramidal"):
+            raise ValueError(f"cone: expected 'elliptic' or 'pyramidal', got {self.cone!r}")
+        if self.condim not in (1, 3, 4, 6):
+            raise ValueError(f"condim: expected 1, 3, 4 or 6, got {self.condim}")
+        if (self.object_density is None) == (self.object_mass is None):
+            raise ValueError("object_density, object_mass: give exactly one (the other None), got "
+                             f"{self.object_density!r} and {self.object_mass!r}")
+        for f in ("timestep", "settle_time", "hold_time", "max_displacement", "max_rotation_deg"):
+            if not getattr(self, f) > 0:
+                raise ValueError(f"{f}: expected > 0, got {getattr(self, f)!r}")
+        if self.close_time > self.settle_time:
+            raise ValueError(f"close_time: expected <= settle_time ({self.settle_time}), got {self.close_time}")
+        if self.check_every < 1:
+            raise ValueError(f"check_every: expected >= 1, got {self.check_every}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-serialisable dict (tuples become lists)."""
+        return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "Protocol":
+        """Inverse of :meth:`to_dict`; unknown keys raise."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        extra = set(d) - known
+        if extra:
+            raise ValueError(f"protocol dict: unknown keys {sorted(extra)}")
+        return cls(**{k: (tuple(v) if k in ("solref", "solimp") else v) for k, v in d.items()})
+
+    def replace(self, **overrides: Any) -> "Protocol":
+        """A copy with ``overrides``; an unknown field raises with suggestions."""
+        _check_fields(overrides)
+        return dataclasses.replace(self, **overrides)
+
+    @property
+    def settle_steps(self) -> int:
+        return max(1, round(self.settle_time / self.timestep))
+
+    @property
+    def hold_steps(self) -> int:
+        return max(1, round(self.hold_time / self.timestep))
+
+
+PRESETS: dict[str, Protocol] = {
+    "dexgraspnet": Protocol(),
+    "dexgraspbench": Protocol(
+        name="dexgraspbench", closing="pregrasp_squeeze", friction=0.6,
+        object_density=None, object_mass=0.1, settle_time=0.6, close_time=0.4,
+        hold_time=2.0, load_per_kg=10.0, max_displacement=0.05, require_contact=False,
+    ),
+}
+
+
+def _check_fields(overrides: Mapping[str, Any]) -> None:
+    known = [f.name for f in dataclasses.fields(Protocol)]
+    for k in overrides:
+        if k not in known:
+            hint = difflib.get_close_matches(k, known, n=3)
+            raise TypeError(f"unknown protocol parameter {k!r}"
+                            + (f"; did you mean {', '.join(hint)}?" if hint else "")
+                            + f" Available: {', '.join(known)}")
+
+
+def get_protocol(name: str = "dexgraspnet", **overrides: Any) -> Protocol:
+    """The preset ``name`` with ``overrides`` applied (``name`` is kept)."""
+    if name not in PRESETS:
+        hint = difflib.get_close_matches(name, PRESETS, n=1)
+        raise UnknownProtocolError(f"unknown protocol {name!r}"
+                                   + (f"; did you mean {hint[0]!r}?" if hint else "")
+                                   + f" Available: {', '.join(PRESETS)}")
+    return PRESETS[name].replace(**overrides)

@@ -1,0 +1,212 @@
+"""One grasp on a compiled :class:`~sim_eval.physics.scene.HoldScene`: settle, then six loads.
+
+    out = hold_directions(scene, start_joints=q0, target_joints=q1,
+                          R_palm_obj=R, t_palm_obj=t)          # dict of (6,) arrays
+
+Phases (all state lives in ``scene.data``; nothing is recompiled):
+
+1. Reset; hand joints at ``start_joints``, object at ``T_palm_obj``, actuator targets
+   ``target_joints`` (or a ramp, see ``ramp``); ``settle_steps`` steps with no load.
+   The object's settled pose is the reference every direction is measured against.
+2. For each of the six object-frame directions: restore the settled state (one
+   ``mj_setState``), apply ``load_per_kg * mass`` along the direction (rotated into the
+   palm frame) at the object's centre of mass, step ``hold_steps``.
+
+Failure reasons per direction: ``"slipped"`` (moved or rotated beyond the protocol's
+limits), ``"lost_contact"`` (no hand-object contact at the end, or for
+``lost_contact_time`` with ``early_exit``), ``"unstable"`` (non-finite state or a MuJoCo
+warning: bad qacc / contact or constraint buffer full), ``""`` when held.
+
+:func:`hold_directions_reference` is the slow, obvious version (one ``mj_step`` at a
+time, no early exit, no early success); the tests diff the two.
+"""
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+
+from sim_eval.physics.protocol import DIRECTIONS
+from sim_eval.physics.scene import HoldScene
+
+__all__ = ["hold_directions", "hold_directions_reference", "rotation_angle_deg", "REASONS"]
+
+#: Every failure reason a result can carry ("" = held).
+REASONS = ("", "penetration", "slipped", "lost_contact", "unstable", "invalid_input")
+
+_BAD_WARNINGS = tuple(int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
+                                       mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_CONTACTFULL,
+                                       mujoco.mjtWarning.mjWARN_CNSTRFULL))
+_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+
+
+def rotation_angle_deg(q_a: np.ndarray, q_b: np.ndarray) -> float:
+    """Angle (deg) of the rotation between unit quaternions ``q_a (4,)`` and ``q_b (4,)`` (wxyz)."""
+    c = abs(float(np.dot(q_a, q_b))) / max(float(np.linalg.norm(q_a) * np.linalg.norm(q_b)), 1e-12)
+    return math.degrees(2.0 * math.acos(min(1.0, c)))
+
+
+def _warning_count(d: mujoco.MjData) -> int:
+    return int(sum(d.warning[w].number for w in _BAD_WARNINGS))
+
+
+def _touching(scene: HoldScene) -> bool:
+    d = scene.data
+    if d.ncon == 0:
+        return False
+    geom = d.contact.geom  # (ncon, 2)
+    is_obj = scene.is_object_geom
+    a, b = is_obj[geom[:, 0]], is_obj[geom[:, 1]]
+    return bool(np.any(a != b))
+
+
+def _finite(d: mujoco.MjData) -> bool:
+    return bool(np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all())
+
+
+def _reset(scene: HoldScene, start_joints, ctrl, R_palm_obj, t_palm_obj) -> None:
+    m, d = scene.model, scene.data
+    mujoco.mj_resetData(m, d)
+    d.qpos[scene.hand_qpos_adr] = start_joints
+    a = scene.object_qpos_adr
+    d.qpos[a:a + 3] = t_palm_obj
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, np.ascontiguousarray(R_palm_obj, dtype=np.float64).reshape(-1))
+    d.qpos[a + 3:a + 7] = quat
+    d.ctrl[:] = ctrl
+    mujoco.mj_forward(m, d)
+
+
+def _ramp_ctrl(ramp: np.ndarray, t: float, close_time: float) -> np.ndarray:
+    """``ramp (K, 22)`` waypoints, linear over ``close_time`` s, then held at the last."""
+    if close_time <= 0 or t >= close_time:
+        return ramp[-1]
+    x = t / close_time * (len(ramp) - 1)
+    i = min(int(x), len(ramp) - 2)
+    w = x - i
+    return (1 - w) * ramp[i] + w * ramp[i + 1]
+
+
+def _settle(scene: HoldScene, *, start_joints, target_joints, ramp, R_palm_obj, t_palm_obj,
+            chunk: int) -> bool:
+    """Phase 1; returns whether the simulation stayed stable."""
+    p = scene.protocol
+    m, d = scene.model, scene.data
+    first = ramp[0] if ramp is not None else target_joints
+    _reset(scene, start_joints, first, R_palm_obj, t_palm_obj)
+    w0 = _warning_count(d)
+    done = 0
+    while done < p.settle_steps:
+        n = min(chunk, p.settle_steps - done)
+        if ramp is not None:
+            d.ctrl[:] = _ramp_ctrl(ramp, d.time, p.close_time)
+        mujoco.mj_step(m, d, nstep=n)
+        done += n
+        if not _finite(d) or _warning_count(d) != w0:
+            return False
+    return True
+
+
+def _pose(scene: HoldScene) -> tuple[np.ndarray, np.ndarray]:
+    a = scene.object_qpos_adr
+    q = scene.data.qpos
+    return q[a:a + 3].copy(), q[a + 3:a + 7].copy()
+
+
+def _empty(reason: str) -> dict[str, np.ndarray]:
+    return dict(held=np.zeros(6, bool), displacement=np.full(6, np.nan),
+                rotation_deg=np.full(6, np.nan), reason=np.array([reason] * 6, dtype=object))
+
+
+def hold_directions(scene: HoldScene, *, start_joints: np.ndarray, target_joints: np.ndarray,
+                    R_palm_obj: np.ndarray, t_palm_obj: np.ndarray,
+                    ramp: np.ndarray | None = None, reference: bool = False) -> dict[str, np.ndarray]:
+    """Settle one grasp and test the six directions (see the module doc).
+
+    Args:
+        scene: compiled for this object and scale.
+        start_joints: (22,) rad, the hand's initial joints.
+        target_joints: (22,) rad, actuator targets after settling.
+        R_palm_obj: (3, 3), t_palm_obj: (3,) -- the object's pose in the palm frame.
+        ramp: optional (K, 22) actuator-target waypoints, interpolated over
+            ``protocol.close_time`` (DexGraspBench closing); the last row should equal
+            ``target_joints``.
+        reference: the slow reference loop (one step at a time, no early exit or success).
+
+    Returns:
+        dict with ``held (6,) bool``, ``displacement (6,)`` m, ``rotation_deg (6,)``,
+        ``reason (6,)`` object array of str (``""`` when held), in
+        :data:`~sim_eval.physics.protocol.DIRECTIONS` order.
+    """
+    p = scene.protocol
+    m, d = scene.model, scene.data
+    chunk = 1 if reference else p.check_every
+    if not _settle(scene, start_joints=start_joints, target_joints=target_joints, ramp=ramp,
+                   R_palm_obj=R_palm_obj, t_palm_obj=t_palm_obj, chunk=chunk):
+        return _empty("unstable")
+    pos0, quat0 = _pose(scene)
+    state = np.empty(mujoco.mj_stateSize(m, _STATE))
+    mujoco.mj_getState(m, d, state, _STATE)
+    force = p.load_per_kg * scene.object_mass
+    out = _empty("")
+    lost_steps = max(1, round(p.lost_contact_time / p.timestep))
+    rest_steps = max(1, round(p.early_success_time / p.timestep))
+    max_rot_rad = math.radians(p.max_rotation_deg)
+    dof = scene.object_dof_adr
+    for k, dir_obj in enumerate(DIRECTIONS):
+        mujoco.mj_setState(m, d, state, _STATE)
+        d.xfrc_applied[:] = 0.0
+        d.xfrc_applied[scene.object_body, :3] = force * (np.asarray(R_palm_obj) @ np.asarray(dir_obj))
+        w0 = _warning_count(d)
+        done, untouched, at_rest = 0, 0, 0
+        reason = None
+        while done < p.hold_steps:
+            n = min(chunk, p.hold_steps - done)
+            mujoco.mj_step(m, d, nstep=n)
+            done += n
+            if not _finite(d) or _warning_count(d) != w0:
+                reason = "unstable"
+                break
+            if reference:
+                continue
+            pos, quat = _pose(scene)
+            disp, rot = float(np.linalg.norm(pos - pos0)), rotation_angle_deg(quat, quat0)
+            moved = disp > p.max_displacement or rot > p.max_rotation_deg
+            touching = _touching(scene)
+            untouched = 0 if touching else untouched + n
+            if p.early_exit and moved:
+                reason = "slipped"
+                break
+            if p.early_exit and p.require_contact and untouched >= lost_steps:
+                reason = "lost_contact"
+                break
+            v, left = d.qvel, (p.hold_steps - done) * p.timestep
+            projected_ok = (disp + left * np.linalg.norm(v[dof:dof + 3])
+                            < p.early_success_margin * p.max_displacement
+                            and math.radians(rot) + left * np.linalg.norm(v[dof + 3:dof + 6])
+                            < p.early_success_margin * max_rot_rad)
+            at_rest = at_rest + n if (projected_ok and touching) else 0
+            if p.early_success and at_rest >= rest_steps:
+                break
+        pos, quat = _pose(scene)
+        out["displacement"][k] = np.linalg.norm(pos - pos0)
+        out["rotation_deg"][k] = rotation_angle_deg(quat, quat0)
+        if reason is None:
+            if out["displacement"][k] > p.max_displacement or out["rotation_deg"][k] > p.max_rotation_deg:
+                reason = "slipped"
+            elif p.require_contact and not _touching(scene):
+                reason = "lost_contact"
+            else:
+                reason = ""
+        if reason == "unstable":
+            out["displacement"][k] = out["rotation_deg"][k] = np.nan
+        out["reason"][k] = reason
+        out["held"][k] = reason == ""
+    d.xfrc_applied[:] = 0.0
+    return out
+
+
+def hold_directions_reference(scene: HoldScene, **kw) -> dict[str, np.ndarray]:
+    """The slow, obvious loop: same arguments as :func:`hold_directions`."""
+    return hold_directions(scene, reference=True, **kw)

@@ -1,0 +1,40 @@
+"""Metric benchmarks (pytest-benchmark); measure with ``--benchmark-enable``.
+
+Q1 per grasp splits into finding the contacts (batched torch, exact object distance)
+and the 6-D convex hull (qhull, one grasp at a time).
+"""
+import numpy as np
+import pytest
+import torch
+
+from sim_eval.metrics.q1 import grasp_contacts, q1_from_contacts
+
+from conftest import SHARED
+
+
+@pytest.fixture(scope="module")
+def mug(shared_sample):
+    from dgtr.data.dexgraspnet import DexGraspNetDataset
+
+    ds = DexGraspNetDataset(shared_sample)
+    code = "core-mug-8570d9a8d24cb0acbebd3c0c0c70fb03"
+    return ds.load_object(code), ds.grasps(code)[:32]
+
+
+@pytest.mark.benchmark(group="q1")
+def test_q1_contacts_32_grasps(benchmark, mug, hand32):
+    obj, g = mug
+    P, N, V = benchmark.pedantic(grasp_contacts, args=(hand32, obj, g), rounds=3, iterations=1)
+    assert V.sum(1).min() >= 4
+
+
+@pytest.mark.benchmark(group="q1")
+def test_q1_hull_32_grasps(benchmark, mug, hand32):
+    obj, g = mug
+    P, N, V = grasp_contacts(hand32, obj, g)
+
+    def hulls():
+        return [q1_from_contacts(P[b][V[b]], N[b][V[b]]) for b in range(len(P))]
+
+    q = benchmark.pedantic(hulls, rounds=3, iterations=1)
+    assert np.mean(np.array(q) > 0) > 0.9

@@ -1,0 +1,50 @@
+"""`bench run` end to end on a generated fixture: files, columns, a failing control."""
+import csv
+import json
+
+import pytest
+
+from bench.cli import main
+from bench.run import SUMMARY_COLUMNS
+from dgtr.data.fixture import make_fixture
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    root = make_fixture(tmp_path_factory.mktemp("fx"), grasps_per_object=3)
+    out = tmp_path_factory.mktemp("out")
+    assert main(["run", "--dataset", f"dexgraspnet:{root}", "--methods", "gt", "--max-objects", "2",
+                 "--grasps-per-object", "2", "--workers", "1", "--out", str(out),
+                 "--set", "hold_time=0.2"]) == 0
+    return out
+
+
+def test_outputs(run_dir):
+    rows = list(csv.DictReader((run_dir / "summary.csv").open()))
+    assert list(rows[0]) == SUMMARY_COLUMNS
+    assert rows[0]["method"] == "gt" and rows[0]["n_objects"] == "2" and rows[0]["n_grasps"] == "4"
+    grasps = list(csv.DictReader((run_dir / "grasps.csv").open()))
+    assert len(grasps) == 4 and {"held_+x", "held_-z", "reason", "q1", "pen_cm"} <= set(grasps[0])
+    manifest = json.loads((run_dir / "manifest.json").read_text())
+    assert manifest["protocol"]["name"] == "dexgraspnet" and manifest["protocol"]["hold_time"] == 0.2
+    assert manifest["git_commit"] and "mujoco" in manifest["versions"]
+
+
+def test_hands_in_the_air_do_not_hold(run_dir):
+    # the fixture's hands hover 3 cm off their objects: nothing is held, no torque balance
+    rows = list(csv.DictReader((run_dir / "summary.csv").open()))
+    assert float(rows[0]["success_any"]) == 0.0 and float(rows[0]["eta_tb"]) == 0.0
+    grasps = list(csv.DictReader((run_dir / "grasps.csv").open()))
+    assert all(g["reason"] for g in grasps)
+
+
+def test_bad_arguments(tmp_path, capsys):
+    assert main(["run", "--dataset", "mini", "--methods", "gt", "--out", str(tmp_path)]) == 1
+    assert "not built yet" in capsys.readouterr().err
+    root = make_fixture(tmp_path / "fx", grasps_per_object=1)
+    assert main(["run", "--dataset", f"dexgraspnet:{root}", "--methods", "gtt", "--out", str(tmp_path)]) == 1
+    assert "Did you mean gt" in capsys.readouterr().err
+    assert main(["run", "--dataset", f"dexgraspnet:{root}", "--methods", "gt", "--workers", "0",
+                 "--out", str(tmp_path)]) == 1
+    assert main(["run", "--dataset", f"dexgraspnet:{root}", "--methods", "gt", "--set", "nonsense=1",
+                 "--out", str(tmp_path)]) == 1

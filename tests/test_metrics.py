@@ -1,0 +1,135 @@
+"""Q1, Pen and diversity on constructed cases with known answers."""
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy.optimize import minimize
+
+from dgtr.grasp import GraspBatch
+from dgtr.hand.joints import JOINT_LOWER, JOINT_UPPER
+from sim_eval.metrics import diversity as D
+from sim_eval.metrics.penetration import eta_np, eta_tb, penetration_cm
+from sim_eval.metrics.q1 import _cone_edges, q1, q1_from_contacts
+
+from conftest import random_joints, random_rotations
+
+
+def _tetra():
+    v = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=float) / math.sqrt(3) * 0.05
+    return v, v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def _wrenches(points, normals):
+    f = _cone_edges(normals, 1.0, 8).reshape(-1, 3)
+    p = np.repeat(points, 8, axis=0)
+    return np.concatenate([f, 10 * np.cross(p, f)], 1)
+
+
+def test_two_opposing_contacts_have_zero_q1():
+    p = np.array([[0.05, 0, 0], [-0.05, 0, 0]])
+    assert q1_from_contacts(p, p / 0.05) == 0.0  # no torque about the contact axis
+
+
+def test_tetrahedral_contacts_match_the_support_function():
+    """Q1 = min over unit wrench directions d of max_i w_i . d (origin inside the hull).
+    Minimise that independently (random starts + Nelder-Mead on the 6-sphere)."""
+    p, n = _tetra()
+    value = q1_from_contacts(p, n)
+    assert 0 < value < 1
+    w = _wrenches(p, n)
+
+    def support(x):
+        d = x / np.linalg.norm(x)
+        return max(0.0, (w @ d).max())
+
+    rng = np.random.default_rng(0)
+    starts = rng.normal(size=(20000, 6))
+    h = (w @ (starts / np.linalg.norm(starts, axis=1, keepdims=True)).T).max(0)
+    assert h.min() >= value - 1e-9  # no direction has less support than Q1
+    best = min(minimize(support, starts[i], method="Nelder-Mead",
+                        options=dict(xatol=1e-10, fatol=1e-12, maxiter=20000)).fun
+               for i in np.argsort(h)[:20])
+    assert value <= best <= value * (1 + 3e-3)  # the optimiser approaches the minimum from above
+
+
+def test_q1_degenerate_and_capped():
+    p, n = _tetra()
+    assert q1_from_contacts(p[:1], n[:1]) == 0.0  # one contact: flat hull
+    assert q1_from_contacts(np.zeros((0, 3)), np.zeros((0, 3))) == 0.0
+    # a 6-contact octahedral grasp of a large friction cone set never exceeds the cap
+    v = np.concatenate([np.eye(3), -np.eye(3)]) * 0.05
+    assert 0 < q1_from_contacts(v, v / 0.05) <= 1.0
+    # pushing a set of contacts further from the centre raises the torque lever: Q1 changes
+    assert q1_from_contacts(p * 2, n) != pytest.approx(q1_from_contacts(p, n))
+
+
+def test_penetration_matches_brute_force(hand64):
+    from dgtr.objects.model import ObjectModel
+    import trimesh
+
+    obj = ObjectModel([trimesh.creation.box(extents=[1.0, 0.6, 0.4])], dtype=torch.float64)
+    g = GraspBatch(torch.tensor([[0.0, 0.02, 0.0], [0.0, 0.3, 0.0]], dtype=torch.float64),
+                   random_rotations(2, seed=1), random_joints(2, seed=1), torch.full((2,), 0.1, dtype=torch.float64))
+    pts, _ = obj.surface_points(512)
+    pen = penetration_cm(hand64, obj, g, object_points=pts)
+    # slow reference: every point against every primitive, one grasp at a time
+    T = hand64.link_poses(g)
+    for b in range(2):
+        sd = torch.stack([hand64.primitive_signed_distance(T[b:b + 1], (pts * 0.1)[None])[0, i] for i in range(512)])
+        ref = max(0.0, sd.max().item()) * 100
+        assert pen[b] == pytest.approx(ref, abs=1e-9)
+    assert pen[0] > 0 and pen[1] == 0.0  # the first hand is jammed into the box, the second is far
+    assert eta_np(np.array([0.1, 0.6, 0.49])) == pytest.approx(200 / 3)
+    assert eta_tb(np.array([0.0, 0.2])) == 50.0
+
+
+def test_q1_zero_when_penetrating_or_far(hand64):
+    from dgtr.objects.model import ObjectModel
+    import trimesh
+
+    obj = ObjectModel([trimesh.creation.icosphere()], dtype=torch.float64)
+    g = GraspBatch(torch.tensor([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]], dtype=torch.float64),
+                   random_rotations(2, seed=2), random_joints(2, seed=2), torch.full((2,), 0.08, dtype=torch.float64))
+    q = q1(hand64, obj, g, penetration_m=np.array([0.02, 0.0]))
+    assert q.tolist() == [0.0, 0.0]  # gated by penetration; no contact within 1 cm
+
+
+def _batch(t, R, q):
+    n = len(t)
+    return GraspBatch(torch.as_tensor(t, dtype=torch.float64), torch.as_tensor(R, dtype=torch.float64),
+                      torch.as_tensor(q, dtype=torch.float64), torch.ones(n, dtype=torch.float64))
+
+
+def test_diversity_identical_grasps_occupy_one_bin():
+    t = np.tile([[0.1, 0.0, 0.0]], (50, 1))
+    R = np.tile(np.eye(3), (50, 1, 1))
+    q = np.tile(np.array(JOINT_LOWER) * 0.5 + np.array(JOINT_UPPER) * 0.5, (50, 1))
+    m = D.diversity_metrics(_batch(t, R, q))
+    assert m["delta_t"] == m["delta_r"] == m["delta_q"] == 100 / 16
+    assert m["joint_std"] < 1e-12 and m["pca_diversity"] == 0.0
+
+
+def test_diversity_spread_grasps_score_higher():
+    n = 2000
+    rng = np.random.default_rng(0)
+    t = rng.normal(size=(n, 3))
+    R = random_rotations(n, seed=5).numpy()
+    q = random_joints(n, seed=5).numpy()
+    m = D.diversity_metrics(_batch(t, R, q))
+    assert m["delta_t"] == 100.0 and m["delta_q"] == 100.0
+    assert m["delta_r"] == pytest.approx(100 * (16 + 8 + 16) / 48)  # ey spans only [-pi/2, pi/2]
+    assert m["pca_diversity"] > 80 and m["joint_std"] > 0.1
+    # half the directions -> about half the translation bins
+    half = D.delta_t(np.abs(t) * np.array([1, 1, 1]))  # one octant only
+    assert 100 / 16 < half < 50
+
+
+def test_fibonacci_directions_and_binning_edges():
+    d = D.fibonacci_sphere()
+    assert d.shape == (16, 3) and np.allclose(np.linalg.norm(d, axis=1), 1)
+    # each direction is its own nearest bin
+    assert D.delta_t(d) == 100.0
+    # out-of-limit joints land in the end bins, not out of range
+    q = np.tile(np.array(JOINT_UPPER) + 1.0, (3, 1))
+    assert D.delta_q(q) == 100 / 16

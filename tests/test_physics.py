@@ -1,0 +1,187 @@
+"""The MuJoCo six-direction hold test (sim_eval.physics). CPU, about a minute."""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from dgtr.grasp import GraspBatch
+from dgtr.hand.model import HandModel
+from dgtr.objects.model import ObjectModel
+from sim_eval.physics.hold_test import SceneCache, six_direction_test
+from sim_eval.physics.protocol import (DIRECTIONS, PRESETS, Protocol, UnknownProtocolError,
+                                       get_protocol)
+from sim_eval.physics.scene import adjacent_link_pairs, build_scene
+from sim_eval.physics.simulate import REASONS
+from sim_eval.physics.squeeze import piece_distance_lower_bound, squeeze_targets
+
+SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "dexgraspnet_sample"
+
+
+@pytest.fixture(scope="module")
+def hand() -> HandModel:
+    return HandModel(dtype=torch.float64)
+
+
+@pytest.fixture(scope="module")
+def box() -> ObjectModel:
+    return ObjectModel([trimesh.creation.box(extents=(0.06, 0.06, 0.06))], name="box", dtype=torch.float64)
+
+
+def _grasp(translation, joints=None, B=1, scale=1.0) -> GraspBatch:
+    t = torch.as_tensor(translation, dtype=torch.float64).reshape(1, 3).repeat(B, 1)
+    q = torch.zeros(B, 22, dtype=torch.float64) if joints is None else joints
+    return GraspBatch(t, torch.eye(3, dtype=torch.float64).repeat(B, 1, 1), q,
+                      torch.full((B,), scale, dtype=torch.float64))
+
+
+@pytest.fixture(scope="module")
+def shared():
+    if not SHARED.is_dir():
+        pytest.skip(f"{SHARED} is absent")
+    from dgtr.data.dexgraspnet import DexGraspNetDataset
+
+    return DexGraspNetDataset(SHARED)
+
+
+# ---------------------------------------------------------------- protocol
+def test_presets_and_overrides():
+    p = get_protocol("dexgraspnet", timestep=0.001)
+    assert p.timestep == 0.001 and p.name == "dexgraspnet"
+    assert Protocol.from_dict(p.to_dict()) == p
+    assert PRESETS["dexgraspbench"].object_mass == 0.1 and PRESETS["dexgraspbench"].friction == 0.6
+    with pytest.raises(UnknownProtocolError, match="did you mean 'dexgraspnet'"):
+        get_protocol("dexgraspnt")
+    with pytest.raises(TypeError, match="did you mean timestep"):
+        get_protocol("dexgraspnet", timestpe=0.001)
+    with pytest.raises(ValueError, match="object_density, object_mass"):
+        get_protocol("dexgraspnet", object_mass=0.1)
+
+
+# ---------------------------------------------------------------- scene
+def test_scene_contents(box):
+    scene = build_scene(box.scaled_pieces(1.0), scale=1.0, protocol=get_protocol("dexgraspnet"))
+    m = scene.model
+    assert m.nu == 22 and len(scene.hand_qpos_adr) == 22
+    assert scene.object_mass == pytest.approx(500 * 0.06 ** 3, rel=1e-3)
+    assert m.nexclude >= 16  # one per hand link with an ancestor that has geometry
+    coll = np.concatenate([scene.hand_geoms, scene.object_geoms])
+    assert (m.geom_margin[coll] == 0).all() and (m.geom_gap[coll] == 0).all()
+    fixed = build_scene(box.scaled_pieces(1.0), scale=1.0, protocol=get_protocol("dexgraspbench"))
+    assert fixed.object_mass == pytest.approx(0.1, rel=1e-6)
+    pairs = adjacent_link_pairs(__import__("mujoco").MjSpec.from_string(
+        __import__("dgtr.hand.mjcf", fromlist=["palm_rooted_xml"]).palm_rooted_xml()))
+    assert ("robot0:palm", "robot0:ffproximal") in pairs  # across the geometry-less knuckle
+
+
+# ---------------------------------------------------------------- failures are reported, never raised
+def test_far_hand_fails_every_direction(box, hand):
+    r = six_direction_test(box, _grasp([0.0, 0.0, 0.5]), hand=hand)
+    assert not r.held.any()
+    assert set(r.reason[0]) <= {"slipped", "lost_contact"}
+    assert r.success_any.tolist() == [False]
+
+
+def test_invalid_input_and_good_grasp_in_one_batch(box, hand):
+    g = _grasp([0.0, 0.0, 0.5], B=3)
+    t = g.translation.clone()
+    t[1, 0] = float("nan")
+    q = g.joints.clone()
+    q[2, 3] = float("inf")
+    r = six_direction_test(box, dataclasses.replace(g, translation=t, joints=q), hand=hand)
+    assert r.grasp_reason[0] in ("slipped", "lost_contact")  # simulated despite its bad neighbours
+    assert (r.reason[1:] == "invalid_input").all()
+    assert set(np.unique(r.reason)) <= set(REASONS)
+
+
+def test_diverging_simulation_is_unstable(box, hand, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warning to ./MUJOCO_LOG.TXT
+    absurd = get_protocol("dexgraspnet", kp=1e9, force_limit_scale=None, timestep=0.01,
+                          penetration_gate=None)
+    q = torch.zeros(1, 22, dtype=torch.float64)
+    r = six_direction_test(box, _grasp([0.0, 0.0, 0.5], joints=q), protocol=absurd, hand=hand)
+    assert (r.reason == "unstable").all(), r.reason
+
+
+def test_penetration_gate(box, hand):
+    r = six_direction_test(box, _grasp([0.0, 0.0, 0.0]), hand=hand)  # palm at the box centre
+    assert (r.reason == "penetration").all()
+    assert r.penetration_m[0] > 0.005
+
+
+# ---------------------------------------------------------------- compile once
+def test_scene_compiled_once_per_scale(box, hand):
+    cache = SceneCache()
+    g = GraspBatch.cat([_grasp([0.0, 0.0, 0.5], B=2, scale=1.0), _grasp([0.0, 0.0, 0.5], B=2, scale=1.2)])
+    six_direction_test(box, g, hand=hand, scenes=cache)
+    assert cache.compiles == 2
+    six_direction_test(box, g, hand=hand, scenes=cache)
+    assert cache.compiles == 2
+
+
+# ---------------------------------------------------------------- squeeze
+def test_lower_bound_is_a_lower_bound(box):
+    gen = torch.Generator().manual_seed(0)
+    p = (torch.rand(1, 500, 3, generator=gen, dtype=torch.float64) - 0.5) * 0.2
+    scale = torch.full((1, 500), 1.3, dtype=torch.float64)
+    lb = piece_distance_lower_bound(box, p, scale)
+    sd = box.signed_distance(p, 1.3)  # positive inside
+    assert (lb <= -sd + 1e-9).all()
+    assert ((lb <= 0) == (sd >= 0)).float().mean() > 0.99
+
+
+# ---------------------------------------------------------------- real grasps (skip without ../shared)
+@pytest.fixture(scope="module")
+def mug(shared):
+    code = shared.codes[0]
+    return shared.load_object(code, dtype=torch.float64), shared.grasps(code, dtype=torch.float64)
+
+
+def _few(g: GraspBatch, n: int) -> GraspBatch:
+    idx = torch.arange(n) * (len(g) // n)
+    return GraspBatch(g.translation[idx], g.rotation[idx], g.joints[idx], g.scale[idx])
+
+
+def test_squeeze_moves_contacting_fingertips_into_object(mug, hand):
+    obj, g = mug
+    g = _few(g, 4).validate(clamp=True)
+    tgt = squeeze_targets(hand, obj, g)
+    tips = [hand.link_names.index(n) for n in hand.link_names if n.endswith("distal")]
+    p0 = hand.link_poses(g)[:, tips, :3, 3]
+    p1 = hand.link_poses(dataclasses.replace(g, joints=tgt))[:, tips, :3, 3]
+    sd0, sd1 = obj.signed_distance(p0, g.scale[:, None]), obj.signed_distance(p1, g.scale[:, None])
+    moved = (p1 - p0).norm(dim=-1) > 1e-4
+    assert moved.any()
+    assert (sd1[moved] > sd0[moved]).float().mean() > 0.8  # deeper toward / into the object
+
+
+def test_validated_grasps_mostly_hold(mug, hand):
+    obj, g = mug
+    r = six_direction_test(obj, _few(g, 10), hand=hand)
+    assert r.success_any.mean() >= 0.8
+    assert r.success_all.mean() >= 0.6
+
+
+def test_fast_path_matches_reference_loop(mug, hand):
+    obj, g = mug
+    few = _few(g, 3)
+    fast = six_direction_test(obj, few, hand=hand)
+    ref = six_direction_test(obj, few, hand=hand, reference=True)
+    agree = (fast.held == ref.held).mean()
+    assert agree >= 0.9, (fast.reason, ref.reason)
+    both = fast.held & ref.held
+    # early success stops at a pose that may still creep a little before the full hold
+    assert np.allclose(fast.displacement[both], ref.displacement[both], atol=0.01)
+
+
+def test_pool_matches_in_process(mug, hand):
+    obj, g = mug
+    few = _few(g, 4)
+    one = six_direction_test(obj, few, hand=hand)
+    two = six_direction_test(obj, few, hand=hand, workers=2)
+    assert (one.held == two.held).all()
+    np.testing.assert_allclose(one.displacement, two.displacement, equal_nan=True)
