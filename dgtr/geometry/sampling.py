@@ -8,26 +8,38 @@ import trimesh
 __all__ = ["farthest_point_sampling", "sample_surface"]
 
 
-def farthest_point_sampling(points: torch.Tensor, k: int, *, start: int | None = None,
+def farthest_point_sampling(points: torch.Tensor | np.ndarray, k: int, *, start: int | None = None,
                             seed: int = 0) -> torch.Tensor:
     """Indices ``(k,)`` of a greedy farthest-point subset of ``points (N, 3)``.
 
-    Vectorised over points; ``k`` sequential steps. ``start`` is the first index
-    (default: drawn from ``seed``).
+    ``k`` sequential steps, each vectorised over the points. Runs in numpy on the
+    coordinates stored as three contiguous arrays: for the sizes used here (N ~ 32k)
+    that is ~10x faster than the same loop in torch, whose per-op dispatch dominates.
+    ``start`` is the first index (default: drawn from ``seed``).
     """
-    n = points.shape[0]
+    p = points.detach().cpu().double().numpy() if isinstance(points, torch.Tensor) else np.asarray(points, float)
+    n = p.shape[0]
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"points: expected shape (N, 3), got {p.shape}")
     if not 0 < k <= n:
         raise ValueError(f"k: need 0 < k <= {n} points, got {k}")
     if start is None:
-        start = int(torch.randint(n, (1,), generator=torch.Generator().manual_seed(seed)))
-    idx = torch.empty(k, dtype=torch.long)
+        start = int(np.random.default_rng(seed).integers(n))
+    x, y, z = (np.ascontiguousarray(p[:, i]) for i in range(3))
+    idx = np.empty(k, dtype=np.int64)
     idx[0] = start
-    d = ((points - points[start]) ** 2).sum(-1)  # (N,)
+    d = (x - x[start]) ** 2 + (y - y[start]) ** 2 + (z - z[start]) ** 2
+    tmp = np.empty_like(d)
     for i in range(1, k):
-        nxt = int(torch.argmax(d))
-        idx[i] = nxt
-        d = torch.minimum(d, ((points - points[nxt]) ** 2).sum(-1))
-    return idx
+        j = int(d.argmax())
+        idx[i] = j
+        np.subtract(x, x[j], out=tmp)
+        np.square(tmp, out=tmp)
+        d2 = (y - y[j]) ** 2
+        d2 += (z - z[j]) ** 2
+        tmp += d2
+        np.minimum(d, tmp, out=d)
+    return torch.from_numpy(idx)
 
 
 def sample_surface(mesh: trimesh.Trimesh, n: int, *, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

@@ -148,7 +148,7 @@ class HandModel:
             radial = dense.copy()
             radial[:, 2] = 0
             keep = dense[(radial @ palmar) > 0.5 * P.size[g, 0]]  # within 60 deg of palmar
-            pick = farthest_point_sampling(torch.as_tensor(keep), CONTACTS_PER_LINK, seed=len(pts)).numpy()
+            pick = farthest_point_sampling(keep, CONTACTS_PER_LINK, seed=len(pts)).numpy()
             p_geom = keep[pick]
             pts.append(p_geom @ P.T_link_geom[g, :3, :3].T + P.T_link_geom[g, :3, 3])
             links.append(np.full(CONTACTS_PER_LINK, li))

@@ -211,6 +211,7 @@ class ObjectModel:
                         cluster_half=half, cluster_index=padded, piece_tri=all_tri[piece_index],
                         piece_index=piece_index, piece_centre=pcentre, piece_half=phalf,
                         piece_of=np.asarray(piece_of), planes=pl)
+        self._surface_cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self.device, self.dtype = torch.device("cpu"), dtype
         self.to(device=device, dtype=dtype)
 
@@ -346,11 +347,14 @@ class ObjectModel:
         """``(points (n, 3), outward normals (n, 3))`` at ``scale``: farthest-point
         sampling of ``oversample * n`` area-uniform samples of the union's surface (DGTR
         feeds 4,096). Deterministic for ``seed``."""
-        dense, face = sample_surface(self.mesh, oversample * n, seed=seed)
-        dense_t = torch.as_tensor(dense, dtype=self.dtype, device=self.device)
-        idx = farthest_point_sampling(dense_t, n, seed=seed)
-        normals = self._t["face_normals"][: self._n_union][torch.as_tensor(face, device=self.device)[idx]]
-        return dense_t[idx] * scale, normals
+        key = (n, seed, oversample)
+        if key not in self._surface_cache:  # sampling is deterministic: compute once per object
+            dense, face = sample_surface(self.mesh, oversample * n, seed=seed)
+            idx = farthest_point_sampling(dense, n, seed=seed).numpy()
+            self._surface_cache[key] = (dense[idx], self.mesh.face_normals[face[idx]])
+        pts, normals = self._surface_cache[key]
+        return (torch.tensor(pts, dtype=self.dtype, device=self.device) * scale,
+                torch.tensor(normals, dtype=self.dtype, device=self.device))
 
     def scaled_pieces(self, scale: float) -> list[trimesh.Trimesh]:
         """Convex pieces at ``scale`` (for the physics scene)."""
