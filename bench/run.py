@@ -72,11 +72,7 @@ def _versions() -> dict[str, str]:
 
 
 def _finite(grasps) -> np.ndarray:
-    B = len(grasps)
-    ok = torch.ones(B, dtype=torch.bool)
-    for x in (grasps.translation, grasps.rotation, grasps.joints, grasps.scale):
-        ok &= torch.isfinite(x.reshape(B, -1)).all(1)
-    return ok.numpy()
+    return grasps.finite_mask().cpu().numpy()
 
 
 def _evaluate_object(obj, grasps, *, hand, pool, protocol, object_points):
@@ -157,8 +153,7 @@ def run_benchmark(*, dataset: str, methods: list[str], protocol: str = "dexgrasp
                     r = _evaluate_object(obj, grasps, hand=hand, pool=pool, protocol=proto,
                                          object_points=object_points)
                     s_any, s_all = r["held"].any(1), r["held"].all(1)
-                    div = diversity_metrics(grasps) if _finite(grasps).all() else \
-                        diversity_metrics(grasps[torch.as_tensor(np.flatnonzero(_finite(grasps)))])
+                    div = diversity_metrics(grasps[grasps.finite_mask()])
                     scales = grasps.scale.double().numpy()
                     for b in range(len(grasps)):
                         gw.writerow([name, code, f"{scales[b]:.6g}", b, f"{r['q1'][b]:.6f}", f"{r['pen_cm'][b]:.6f}",

@@ -123,6 +123,14 @@ class GraspBatch:
                             for f in dataclasses.fields(GraspBatch)))
 
     # ------------------------------------------------------------------ checks
+    def finite_mask(self) -> torch.Tensor:
+        """``(B,)`` bool: every value of the grasp (pose, joints, scale) is finite."""
+        B = len(self)
+        ok = torch.ones(B, dtype=torch.bool, device=self.joints.device)
+        for x in (self.translation, self.rotation, self.joints, self.scale):
+            ok &= torch.isfinite(x.reshape(B, -1)).all(dim=1)
+        return ok
+
     def joint_violation(self) -> torch.Tensor:
         """``(B, 22)`` radians outside the limits (0 inside)."""
         lo, hi = joint_limits(dtype=self.joints.dtype, device=self.joints.device)

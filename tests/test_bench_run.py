@@ -48,3 +48,24 @@ def test_bad_arguments(tmp_path, capsys):
                  "--out", str(tmp_path)]) == 1
     assert main(["run", "--dataset", f"dexgraspnet:{root}", "--methods", "gt", "--set", "nonsense=1",
                  "--out", str(tmp_path)]) == 1
+
+
+def test_nan_grasp_fails_and_the_run_goes_on(tmp_path):
+    import torch
+
+    from dgtr.data.dexgraspnet import DexGraspNetDataset, write_grasps
+
+    root = make_fixture(tmp_path / "fx", grasps_per_object=2)
+    ds = DexGraspNetDataset(root)
+    code = ds.codes[0]
+    g = ds.grasps(code, dtype=torch.float64)
+    j = g.joints.clone()
+    j[1, 3] = float("nan")
+    write_grasps(root, code, type(g)(g.translation, g.rotation, j, g.scale))
+    out = tmp_path / "out"
+    assert main(["run", "--dataset", str(root), "--methods", "gt", "--max-objects", "1", "--workers", "1",
+                 "--out", str(out), "--set", "hold_time=0.2"]) == 0
+    rows = list(csv.DictReader((out / "grasps.csv").open()))
+    assert [r["reason"] for r in rows][1] == "invalid_input" and rows[1]["q1"] == "0.000000"
+    summary = next(csv.DictReader((out / "summary.csv").open()))
+    assert summary["n_grasps"] == "2" and float(summary["eta_np"]) <= 50.0

@@ -68,8 +68,7 @@ def inspect_dataset(path, *, grasps: bool = False, n_points: int = 4096, progres
         except Exception as e:  # reported per object; the inspection goes on
             reports.append(ObjectReport(code, 0, [], [f"grasps unreadable: {e}"]))
             continue
-        finite = torch.isfinite(g.translation).all(1) & torch.isfinite(g.joints).all(1) & \
-            torch.isfinite(g.rotation).flatten(1).all(1)
+        finite = g.finite_mask()
         if (~finite).any():
             problems.append(f"{int((~finite).sum())} grasps with NaN/Inf")
         viol = g.joint_violation().amax(1)
