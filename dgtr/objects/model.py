@@ -107,29 +107,33 @@ def _widening_search(p: torch.Tensor, lb: torch.Tensor, group_tri: torch.Tensor,
         lb: ``(n, G)`` lower bound of each group's distance to each point.
         group_tri: ``(G, S, 3, 3)`` triangles of each group (padded by repeats).
         group_index: ``(G, S)`` index of each into the triangle table.
-    Returns ``(n,)`` triangle-table indices. Points whose next unsearched bound could
-    still beat their best distance are searched again with four times the groups.
+    Returns ``(n,)`` triangle-table indices. Each round searches the next unsearched
+    groups (doubling the count) only for points whose next lower bound could still
+    beat their best squared distance so far.
     """
     G, S = group_index.shape
     lb_sorted, order = lb.sort(dim=1)
     out = torch.empty(len(p), dtype=torch.long, device=p.device)
+    best_d = torch.full((len(p),), torch.inf, dtype=p.dtype, device=p.device)
     todo = torch.arange(len(p), device=p.device)
-    m = min(first, G)
+    lo, hi = 0, min(first, G)
     while len(todo):
-        step = max(1, budget // (m * S * 9))
-        unsure_all = []
+        step = max(1, budget // ((hi - lo) * S * 9))
         for s in range(0, len(todo), step):
             ids = todo[s:s + step]
-            sel = order[ids, :m]  # (n, m)
+            sel = order[ids, lo:hi]  # (n, m)
             tri = group_tri[sel].flatten(1, 2)  # (n, m*S, 3, 3)
             q = p[ids, None]
             d = ((closest_point_on_triangle(q, tri[..., 0, :], tri[..., 1, :], tri[..., 2, :]) - q) ** 2).sum(-1)
-            best_d, best = d.min(dim=1)
-            out[ids] = group_index[sel].flatten(1).gather(1, best[:, None]).squeeze(1)
-            if m < G:
-                unsure_all.append(ids[lb_sorted[ids, m] ** 2 < best_d])
-        todo = torch.cat(unsure_all) if unsure_all else todo[:0]
-        m = min(4 * m, G)
+            dmin, arg = d.min(dim=1)
+            better = dmin < best_d[ids]
+            best_d[ids] = torch.where(better, dmin, best_d[ids])
+            cand = group_index[sel].flatten(1).gather(1, arg[:, None]).squeeze(1)
+            out[ids] = torch.where(better, cand, out[ids])
+        if hi >= G:
+            break
+        todo = todo[lb_sorted[todo, hi] ** 2 < best_d[todo]]
+        lo, hi = hi, min(2 * hi, G)
     return out
 
 

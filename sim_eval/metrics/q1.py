@@ -106,7 +106,9 @@ def q1_from_contacts(points: np.ndarray, normals: np.ndarray, *, mu: float = FRI
     w = np.concatenate([f, torque_scale * np.cross(p, f)], axis=1)  # (M k, 6)
     w = np.concatenate([w, np.zeros((1, 6))])
     try:
-        hull = ConvexHull(w)
+        # "Q0": no pre-merging of facets. Same Q1 as the 6-D default "Qx" on the shared
+        # grasps (identical to 1e-12) at ~1.7x the speed.
+        hull = ConvexHull(w, qhull_options="Q0")
     except (QhullError, ValueError):  # degenerate: flat in some wrench direction
         return 0.0
     offsets = hull.equations[:, -1]  # n . x + offset <= 0 inside, |n| = 1
