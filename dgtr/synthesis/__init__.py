@@ -1,0 +1,1 @@
+"""Grasp synthesis: DexGraspNet energy and annealed optimiser."""

@@ -1,0 +1,88 @@
+"""DexGraspNet's grasp energy, batched over hands.
+
+    E = E_fc + 100 E_dis + 100 E_pen + 10 E_spen + 1 E_joints        (:data:`WEIGHTS`)
+
+with ``n_contact = 4`` contact points per hand chosen among the hand's 140 contact
+candidates (indices ``contact_idx (B, 4)``):
+
+- ``E_fc = || sum_i [n_i ; x_i x n_i] ||^2``: the net wrench of unit forces along the
+  object's outward normals at the contacts ``x_i`` (object frame, metres). Zero when
+  the normal forces balance: DexGraspNet's differentiable force-closure proxy
+  ``|| c^T G ||^2`` with ``G_i = [I ; [x_i]_x]``.
+- ``E_dis = sum_i |sd_obj(x_i)|``: contacts on the surface.
+- ``E_pen = sum_p relu(sd_hand(p))`` over object surface points ``p``: the object
+  inside the hand (metres, summed).
+- ``E_spen``: the hand's self-penetration (:meth:`HandModel.self_penetration_energy`).
+- ``E_joints``: joint-limit violation (:meth:`HandModel.joint_limit_energy`).
+
+Every term is ``(B,)``; :func:`grasp_energy` returns them by name plus the weighted
+``total``. An unknown or unweighted term is an error, never silently dropped.
+"""
+from __future__ import annotations
+
+import torch
+
+from dgtr.geometry.rotations import rot6d_to_matrix
+from dgtr.grasp import GraspBatch
+
+__all__ = ["WEIGHTS", "HandPose", "grasp_energy", "force_closure_energy"]
+
+WEIGHTS = {"E_fc": 1.0, "E_dis": 100.0, "E_pen": 100.0, "E_spen": 10.0, "E_joints": 1.0}
+
+
+class HandPose:
+    """Optimisation variables of ``B`` hands: ``translation (B,3)``, ``rot6d (B,6)``,
+    ``joints (B,22)`` packed as ``x (B, 31)``; ``scale (B,)`` fixed."""
+
+    def __init__(self, x: torch.Tensor, scale: torch.Tensor):
+        if x.ndim != 2 or x.shape[1] != 31:
+            raise ValueError(f"x: expected shape (B, 31), got {tuple(x.shape)}")
+        self.x, self.scale = x, scale
+
+    @staticmethod
+    def pack(grasps: GraspBatch) -> torch.Tensor:
+        R = grasps.rotation
+        return torch.cat([grasps.translation, R[..., :, 0], R[..., :, 1], grasps.joints], dim=1)
+
+    def grasps(self) -> GraspBatch:
+        x = self.x
+        return GraspBatch(x[:, :3], rot6d_to_matrix(x[:, 3:9]), x[:, 9:], self.scale)
+
+
+def force_closure_energy(x: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
+    """``x (B, C, 3)`` contact points, ``n (B, C, 3)`` unit outward normals -> ``(B,)``."""
+    wrench = torch.cat([n.sum(1), torch.cross(x, n, dim=-1).sum(1)], dim=-1)  # (B, 6)
+    return (wrench ** 2).sum(-1)
+
+
+def grasp_energy(hand, obj, grasps: GraspBatch, contact_idx: torch.Tensor, object_points: torch.Tensor,
+                 *, weights: dict[str, float] | None = None) -> dict[str, torch.Tensor]:
+    """All energy terms of ``B`` hands.
+
+    Args:
+        hand: :class:`~dgtr.hand.model.HandModel`; obj: :class:`~dgtr.objects.model.ObjectModel`.
+        grasps: ``B`` grasps (differentiable).
+        contact_idx: ``(B, C)`` long, indices into the 140 contact candidates.
+        object_points: ``(P, 3)`` normalised object surface points (scaled per grasp here).
+    Returns:
+        ``{"E_fc", "E_dis", "E_pen", "E_spen", "E_joints", "total"}``, each ``(B,)``.
+    """
+    weights = WEIGHTS if weights is None else weights
+    unknown = set(weights) - set(WEIGHTS)
+    if unknown or set(WEIGHTS) - set(weights):
+        raise KeyError(f"weights: expected exactly the terms {sorted(WEIGHTS)}, got {sorted(weights)}")
+    T = hand.link_poses(grasps)  # (B, L, 4, 4)
+    cand = hand.contact_candidates(T)  # (B, 140, 3)
+    x = cand.gather(1, contact_idx[..., None].expand(-1, -1, 3))  # (B, C, 3)
+    sd, _, n = obj.closest(x.to(obj.dtype), grasps.scale[:, None].to(obj.dtype))
+    sd, n = sd.to(x.dtype), n.to(x.dtype)
+    pts = object_points.to(x)[None] * grasps.scale[:, None, None]  # (B, P, 3)
+    terms = {
+        "E_fc": force_closure_energy(x, n),
+        "E_dis": sd.abs().sum(-1),
+        "E_pen": hand.signed_distance(T, pts).clamp_min(0).sum(-1),
+        "E_spen": hand.self_penetration_energy(T),
+        "E_joints": hand.joint_limit_energy(grasps.joints),
+    }
+    terms["total"] = sum(weights[k] * terms[k] for k in WEIGHTS)
+    return terms

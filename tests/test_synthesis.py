@@ -1,0 +1,82 @@
+"""DexGraspNet energy terms on hand-worked cases; the optimiser lowers energy, deterministically."""
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from dgtr.objects.mesh import normalize_dexgraspnet
+from dgtr.objects.model import ObjectModel
+from dgtr.synthesis.energy import WEIGHTS, HandPose, force_closure_energy, grasp_energy
+from dgtr.synthesis.optimizer import GRASP_CENTRE_PALM, SynthesisConfig, initialize_grasps, synthesize
+
+
+@pytest.fixture(scope="module")
+def box():
+    m, _, _ = normalize_dexgraspnet(trimesh.creation.box(extents=[1.0, 0.6, 0.4]))
+    return ObjectModel([m.convex_hull], dtype=torch.float64)
+
+
+def test_force_closure_energy_hand_worked():
+    x = torch.tensor([[[0.05, 0, 0], [-0.05, 0, 0]]], dtype=torch.float64)
+    n = torch.tensor([[[1.0, 0, 0], [-1.0, 0, 0]]], dtype=torch.float64)
+    assert force_closure_energy(x, n).item() == pytest.approx(0.0)  # antipodal: balanced
+    same = torch.tensor([[[1.0, 0, 0], [1.0, 0, 0]]], dtype=torch.float64)
+    assert force_closure_energy(x, same).item() == pytest.approx(4.0)  # |2 n|^2, no torque
+    # offset pair: forces cancel, torques do not: |x1 x n1 + x2 x n2|^2
+    x2 = torch.tensor([[[0.05, 0.01, 0], [-0.05, -0.01, 0]]], dtype=torch.float64)
+    tau = np.cross([0.05, 0.01, 0], [1, 0, 0]) + np.cross([-0.05, -0.01, 0], [-1, 0, 0])
+    assert force_closure_energy(x2, n).item() == pytest.approx(float((tau ** 2).sum()))
+
+
+def test_energy_terms(hand64, box):
+    cfg = SynthesisConfig()
+    g = initialize_grasps(box, 6, 0.1, config=cfg, generator=torch.Generator().manual_seed(0))
+    contact = torch.zeros(6, 4, dtype=torch.long)
+    pts, _ = box.surface_points(256)
+    terms = grasp_energy(hand64, box, g, contact, pts)
+    assert set(terms) == set(WEIGHTS) | {"total"} and all(v.shape == (6,) for v in terms.values())
+    total = sum(WEIGHTS[k] * terms[k] for k in WEIGHTS)
+    assert torch.allclose(terms["total"], total)
+    # E_dis is the object distance of the chosen candidates: all four are candidate 0 here
+    x = hand64.contact_candidates(hand64.link_poses(g))[:, 0]
+    assert torch.allclose(terms["E_dis"], 4 * box.signed_distance(x, 0.1).abs())
+    assert (terms["E_pen"] == 0).sum() >= 4  # initial hands are (mostly) outside the object
+    with pytest.raises(KeyError, match="weights"):
+        grasp_energy(hand64, box, g, contact, pts, weights={"E_fc": 1.0})
+
+
+def test_initial_hands_face_the_object(box):
+    cfg = SynthesisConfig()
+    g = initialize_grasps(box, 64, 0.1, config=cfg, generator=torch.Generator().manual_seed(1))
+    centre = (g.rotation @ torch.tensor(GRASP_CENTRE_PALM, dtype=torch.float64)) + g.translation
+    d = -box.signed_distance(centre, 0.1)
+    assert (d > 0.015).all() and (d < 0.05).all()  # grasp centre just outside the object
+    palm_front = -g.rotation[:, :, 1]  # the palm faces its local -y
+    to_obj = torch.nn.functional.normalize(-centre, dim=1)
+    assert (torch.einsum("bi,bi->b", palm_front, to_obj) > 0.3).all()
+    assert g.validate() is g  # joints within limits, proper rotations
+
+
+def test_optimizer_lowers_energy_and_is_deterministic(hand64, box):
+    cfg = SynthesisConfig(n_steps=40, n_object_points=128)
+
+    def run(seed):
+        gen = torch.Generator().manual_seed(seed)
+        init = initialize_grasps(box, 8, 0.1, config=cfg, generator=gen)
+        return synthesize(hand64, box, init, config=cfg, generator=gen)
+
+    out, terms, curve = run(0)
+    assert curve.shape == (41, 8)
+    assert np.median(curve[-1]) < 0.7 * np.median(curve[0])
+    assert (curve[1:] <= curve[:-1] + 1e-9).mean() > 0.5  # mostly downhill (Metropolis may go up)
+    out2, _, curve2 = run(0)
+    assert np.array_equal(curve, curve2) and torch.equal(out.joints, out2.joints)
+    assert not np.array_equal(curve, run(1)[2])
+
+
+def test_hand_pose_packing_round_trip(box):
+    g = initialize_grasps(box, 4, 0.1, config=SynthesisConfig(), generator=torch.Generator().manual_seed(2))
+    back = HandPose(HandPose.pack(g), g.scale).grasps()
+    assert torch.allclose(back.rotation, g.rotation) and torch.allclose(back.joints, g.joints)
+    with pytest.raises(ValueError, match=r"x: expected shape \(B, 31\)"):
+        HandPose(torch.zeros(2, 30), torch.ones(2))
