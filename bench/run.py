@@ -18,7 +18,6 @@ averaged over objects. A grasp with non-finite values counts as failed everywher
 from __future__ import annotations
 
 import csv
-import dataclasses
 import json
 import platform
 import subprocess

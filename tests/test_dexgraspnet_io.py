@@ -1,6 +1,5 @@
 """DexGraspNet layout: write -> read round trip, hostile pickles, bad input, bench inspect."""
 import os
-import pickle
 import subprocess
 import sys
 

@@ -13,11 +13,11 @@ from dgtr.grasp import GraspBatch
 from dgtr.hand.model import HandModel
 from dgtr.objects.model import ObjectModel
 from sim_eval.physics.hold_test import SceneCache, six_direction_test
-from sim_eval.physics.protocol import (DIRECTIONS, PRESETS, Protocol, UnknownProtocolError,
+from sim_eval.physics.protocol import (PRESETS, Protocol, UnknownProtocolError,
                                        get_protocol)
 from sim_eval.physics.scene import adjacent_link_pairs, build_scene
 from sim_eval.physics.simulate import REASONS
-from sim_eval.physics.squeeze import piece_distance_lower_bound, squeeze_targets
+from sim_eval.physics.squeeze import squeeze_targets
 
 SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "dexgraspnet_sample"
 
@@ -58,6 +58,17 @@ def test_presets_and_overrides():
         get_protocol("dexgraspnt")
     with pytest.raises(TypeError, match="did you mean timestep"):
         get_protocol("dexgraspnet", timestpe=0.001)
+
+
+def test_squeeze_points_picks_a_denser_hand(hand):
+    from sim_eval.physics.hold_test import _squeeze_hand
+
+    assert _squeeze_hand(hand, hand.n_surface_points) is hand
+    dense = _squeeze_hand(hand, 4096)
+    assert dense.n_surface_points == 4096 and dense.dtype == torch.float64
+    assert _squeeze_hand(hand, 4096) is dense  # cached
+    with pytest.raises(ValueError, match="squeeze_points"):
+        get_protocol("dexgraspnet", squeeze_points=8)
     with pytest.raises(ValueError, match="object_density, object_mass"):
         get_protocol("dexgraspnet", object_mass=0.1)
 
@@ -128,10 +139,10 @@ def test_lower_bound_is_a_lower_bound(box):
     gen = torch.Generator().manual_seed(0)
     p = (torch.rand(1, 500, 3, generator=gen, dtype=torch.float64) - 0.5) * 0.2
     scale = torch.full((1, 500), 1.3, dtype=torch.float64)
-    lb = piece_distance_lower_bound(box, p, scale)
+    lb = box.distance_lower_bound(p, scale)
     sd = box.signed_distance(p, 1.3)  # positive inside
-    assert (lb <= -sd + 1e-9).all()
-    assert ((lb <= 0) == (sd >= 0)).float().mean() > 0.99
+    assert (lb <= (-sd).clamp_min(0) + 1e-9).all()
+    assert ((lb == 0) == (sd >= 0)).float().mean() > 0.99
 
 
 # ---------------------------------------------------------------- real grasps (skip without ../shared)
@@ -185,3 +196,8 @@ def test_pool_matches_in_process(mug, hand):
     two = six_direction_test(obj, few, hand=hand, workers=2)
     assert (one.held == two.held).all()
     np.testing.assert_allclose(one.displacement, two.displacement, equal_nan=True)
+    from sim_eval.physics.pool import HoldTestPool
+
+    with HoldTestPool(workers=2) as pool:  # overlapped prep: same results, in job order
+        a, b = pool.run_many([(obj, few[:2]), (obj, few)], hand=hand)
+    assert (b.held == one.held).all() and (a.held == one.held[:2]).all()

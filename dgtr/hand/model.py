@@ -40,7 +40,7 @@ from dgtr.geometry.sampling import farthest_point_sampling
 from dgtr.grasp import GraspBatch
 from dgtr.hand.joints import JOINT_NAMES, NUM_JOINTS, joint_limits
 from dgtr.hand.mjcf import palm_rooted_xml
-from dgtr.hand.primitives import (BOX, CAPSULE, HandPrimitives, box_signed_distance,
+from dgtr.hand.primitives import (CAPSULE, HandPrimitives, box_signed_distance,
                                   capsule_signed_distance, sample_primitive_surface)
 
 __all__ = ["HandModel", "CONTACT_LINKS", "SELF_PENETRATION_THRESHOLD"]

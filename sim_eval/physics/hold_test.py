@@ -199,6 +199,18 @@ def _gate_points(obj, n: int) -> torch.Tensor:
     return per[n]
 
 
+_SQUEEZE_HANDS: dict[int, HandModel] = {}  # n_surface_points -> float64 hand
+
+
+def _squeeze_hand(hand64: HandModel, n_points: int) -> HandModel:
+    """``hand64`` if it has ``n_points`` surface points, else a cached float64 hand that does."""
+    if hand64.n_surface_points == n_points:
+        return hand64
+    if n_points not in _SQUEEZE_HANDS:
+        _SQUEEZE_HANDS[n_points] = HandModel(n_surface_points=n_points, dtype=torch.float64)
+    return _SQUEEZE_HANDS[n_points]
+
+
 def prepare_grasps(obj, grasps: GraspBatch, *, protocol: Protocol, hand: HandModel,
                    chunk: int = 64) -> PreparedGrasps:
     """Input checks, penetration gate and actuator targets (steps 1-3 of the module doc)."""
@@ -213,6 +225,7 @@ def prepare_grasps(obj, grasps: GraspBatch, *, protocol: Protocol, hand: HandMod
     reason = np.where(valid.numpy(), "", "invalid_input").astype(object)
     pen = np.full(B, np.nan)
     hand64 = hand if hand.dtype == torch.float64 else HandModel().to(dtype=torch.float64)
+    hand_sq = _squeeze_hand(hand64, protocol.squeeze_points)
     p_unit = _gate_points(obj, protocol.penetration_points)  # (P, 3), always reported
     with torch.no_grad():
         for s in range(0, B, chunk):
@@ -230,7 +243,7 @@ def prepare_grasps(obj, grasps: GraspBatch, *, protocol: Protocol, hand: HandMod
         for s in range(0, len(todo), chunk):
             idx = todo[s:s + chunk]
             part = GraspBatch(safe.translation[idx], safe.rotation[idx], safe.joints[idx], safe.scale[idx])
-            target[idx] = squeeze_targets(hand64, obj, part, threshold=protocol.squeeze_threshold,
+            target[idx] = squeeze_targets(hand_sq, obj, part, threshold=protocol.squeeze_threshold,
                                           distance=protocol.squeeze_distance, step=protocol.squeeze_step)
     else:
         start, target = pregrasp_squeeze_joints(safe.joints, pregrasp_factor=protocol.pregrasp_factor,

@@ -3,6 +3,7 @@
     with HoldTestPool(workers=2) as pool:
         for obj, grasps in objects:
             result = pool.run(obj, grasps, protocol="dexgraspnet")
+        results = list(pool.run_many(objects, protocol="dexgraspnet"))  # prep overlaps simulation
 
 The parent does the torch work (input checks, penetration gate, squeeze targets --
 batched, cheap); workers only simulate. Workers are started with ``spawn`` (no torch
@@ -17,6 +18,7 @@ import concurrent.futures as cf
 import multiprocessing as mp
 import os
 import time
+from typing import Iterable, Iterator
 
 import numpy as np
 import torch
@@ -93,6 +95,28 @@ class HoldTestPool:
     def run(self, obj, grasps: GraspBatch, *, protocol: Protocol | str | None = None,
             hand: HandModel | None = None, reference: bool = False) -> HoldResult:
         """Same contract as :func:`~sim_eval.physics.hold_test.six_direction_test`."""
+        return self._collect(*self._submit(obj, grasps, protocol=protocol, hand=hand, reference=reference))
+
+    def run_many(self, jobs: Iterable[tuple[object, GraspBatch]], *,
+                 protocol: Protocol | str | None = None, hand: HandModel | None = None,
+                 reference: bool = False) -> Iterator[HoldResult]:
+        """:meth:`run` for each ``(obj, grasps)`` of ``jobs``, yielded in order, with the
+        parent's serial preparation (gate + squeeze) of job ``k + 1`` overlapping the
+        workers' simulation of job ``k``. Results equal :meth:`run`'s; a result's
+        ``seconds`` runs from its preparation to its collection, so they overlap.
+        """
+        pending = None
+        for obj, grasps in jobs:
+            submitted = self._submit(obj, grasps, protocol=protocol, hand=hand, reference=reference)
+            if pending is not None:
+                yield self._collect(*pending)
+            pending = submitted
+        if pending is not None:
+            yield self._collect(*pending)
+
+    def _submit(self, obj, grasps: GraspBatch, *, protocol, hand, reference
+                ) -> tuple[HoldResult, list[cf.Future], float]:
+        """Prepare in the parent and queue the simulations; returns (partial result, futures, t0)."""
         if self._ex is None:
             raise RuntimeError("HoldTestPool: use it as a context manager (`with HoldTestPool() as pool:`)")
         t0 = time.perf_counter()
@@ -110,6 +134,11 @@ class HoldTestPool:
             for s in range(0, len(idx), self.chunk):
                 futures.append(self._ex.submit(_work, key, pieces, scale, pdict, prep,
                                                idx[s:s + self.chunk], reference))
+        return result, futures, t0
+
+    @staticmethod
+    def _collect(result: HoldResult, futures: list[cf.Future], t0: float) -> HoldResult:
+        """Fill ``result`` from the workers' answers (a worker's exception propagates)."""
         for fut in cf.as_completed(futures):
             idx, out, _ = fut.result()
             for k, v in out.items():

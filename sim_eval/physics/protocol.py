@@ -44,7 +44,30 @@ grasps, see ``sim_eval/physics/README.md``):
   grasps (12 per object) it raised success_all from 77% to 88%; a longer settle
   (0.6 s) or stiffer contacts (solref 0.005) did not help (78%, 77%).
 - ``multiccd = False``: one contact per convex pair instead of several -- fewer
-  contacts, cheaper steps (mj_step 10-40% faster on the shared objects).
+  contacts, cheaper steps (mj_step 10-40% faster on the shared objects). Multi-contact
+  CCD (MuJoCo's default) was meant to stop fingertips pivoting on flat pieces (the
+  plate), but on all 1,141 grasps it measured success_all 86.5% vs 86.2% (plate 78.8%
+  vs 78.0%) with palm_away 2.1% vs 1.9% -- no real gain, one control over 2%. On the
+  quick subset (24 grasps per object, 120 positives) 80.8% vs 80.0%.
+- ``squeeze_points = 1024``: the squeeze picks each link's deepest/nearest point from
+  the hand's sampled surface points; with 1024 (24 per distal link, several mm apart)
+  a touching link often has no sample within the 1 mm admission threshold and gets no
+  squeeze. Median fingertip motion of the squeeze targets (largest point motion per
+  distal link, 55 grasps): 7.2 mm at 1024 points, 10.8 mm at 4096, 11.7 mm at 16384.
+  Denser points grip harder, and also grip the controls: 4096 with multiccd on all
+  1,141 grasps gave success_all 88.3% (mug 89.4, banana 93.2, plate 80.9, bottle 87.9,
+  camera 90.8) but palm_away 3.1% (mug 5.3%, bottle 6.0%: fingers still curl around
+  the object from 5 cm away), so it is not the default. Quick subset: 85.0% (4096),
+  87.5% (4096 + multiccd), 85.0% (16384, palm_away 3.3%).
+- The squeeze energy is DexGraspNet's ``(target - p).square().sum()`` (its
+  ``validate_grasps.py``), i.e. the SUM of SQUARED distances, one step of 500 on the
+  joints: ``dq = 2 * 500 * 1 mm * J^T n = J^T n`` -- about 10 mm of fingertip motion
+  here. A sum of plain distances would be ``500 * J^T n`` (about 110 mm median: every
+  finger slams to its joint limit), so it is not what DexGraspNet does. We did not
+  reproduce the prototype's 18 mm (unverified guess: a different point set or
+  measure -- DexGraspNet samples its visual meshes, we sample collision capsules).
+- ``timestep = 0.002, kp = 200`` kept: the prototype's ``timestep = 0.001, kp = 1000``
+  measured the same 80.0% on the quick subset (controls equal) at twice the steps.
 - ``friction = 3.0`` for DexGraspNet (its PhysX value), ``0.6`` for DexGraspBench.
 """
 from __future__ import annotations
@@ -83,6 +106,8 @@ class Protocol:
             within this distance of the object.
         squeeze_distance: m; how far that point's target lies inside the object.
         squeeze_step: the gradient step size on the joints (DexGraspNet: 500).
+        squeeze_points: hand surface points (over all links) the squeeze picks each
+            link's deepest/nearest point from; the gate is independent of it.
     Simulation:
         timestep: s. integrator: MuJoCo integrator name. solver, iterations,
             ls_iterations: MuJoCo solver settings.
@@ -135,6 +160,7 @@ class Protocol:
     squeeze_threshold: float = 0.001
     squeeze_distance: float = 0.001
     squeeze_step: float = 500.0
+    squeeze_points: int = 1024
     pregrasp_factor: float = 0.9
     squeeze_factor: float = 1.1
     timestep: float = 0.002
@@ -188,6 +214,8 @@ class Protocol:
                 raise ValueError(f"{f}: expected > 0, got {getattr(self, f)!r}")
         if self.close_time > self.settle_time:
             raise ValueError(f"close_time: expected <= settle_time ({self.settle_time}), got {self.close_time}")
+        if self.squeeze_points < 17:
+            raise ValueError(f"squeeze_points: expected >= 17 (one per link), got {self.squeeze_points}")
         if self.check_every < 1:
             raise ValueError(f"check_every: expected >= 1, got {self.check_every}")
 

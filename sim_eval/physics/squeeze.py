@@ -10,29 +10,31 @@ DexGraspNet's squeeze (``squeeze_targets``), as in its Isaac validation script:
    targets are one gradient step on the joints: ``q_target = q - step * dE/dq`` with
    ``step = 500``. The palm pose is not a variable (the hand root is fixed).
 
-Because the step acts on the squared distance, ``dE/dq = -2 d J^T n_in`` per link, i.e.
-``q_target = q + 2 * step * d * J^T n_in = q + J^T n_in`` for DexGraspNet's numbers: a
-"1 mm" nudge that moves fingertips about 18 mm (median) -- well past the contact, which
-is why the actuators' torque limits set the grip force.
+Because the step acts on the squared distance (DexGraspNet's ``validate_grasps.py``:
+``(target - p).square().sum()``, then ``q += 500 * grad``), ``dE/dq = -2 d J^T n_in``
+per link, i.e. ``q_target = q + 2 * step * d * J^T n_in = q + J^T n_in`` for
+DexGraspNet's numbers: a "1 mm" nudge that moves fingertips about 10 mm (median over
+distal links, largest point motion; 4096 hand surface points, 7 mm with 1024 because
+fewer touching links find a sample within the threshold) -- well past the contact, which
+is why the actuators' torque limits set the grip force. (A sum of plain distances would
+give ``q + 500 J^T n_in``, about 110 mm: every finger at its joint limit.) The point
+count is ``Protocol.squeeze_points``: pass a ``hand`` with that many surface points.
 
 DexGraspBench's closing (``pregrasp_squeeze_joints``): pre-grasp ``q * 0.9``, squeeze
 ``q * 1.1``, both clamped into the joint limits.
 """
 from __future__ import annotations
 
-import weakref
 
-import numpy as np
 import torch
 
 from dgtr.grasp import GraspBatch
 from dgtr.hand.joints import joint_limits
 from dgtr.hand.model import HandModel
 
-__all__ = ["squeeze_targets", "pregrasp_squeeze_joints", "clamp_joints", "piece_distance_lower_bound"]
+__all__ = ["squeeze_targets", "pregrasp_squeeze_joints", "clamp_joints"]
 
 
-_PLANES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()  # ObjectModel -> (K, F, 4)
 
 
 def clamp_joints(joints: torch.Tensor) -> torch.Tensor:
@@ -66,7 +68,7 @@ def squeeze_targets(hand: HandModel, obj, grasps: GraspBatch, *, threshold: floa
     # half-space bound skips the exact (and, far from the object, slow) nearest-triangle
     # search for all the others.
     scale = g.scale[:, None].expand(B, p_obj.shape[1])  # (B, N)
-    near = piece_distance_lower_bound(obj, p_obj.detach(), scale, bound_at=threshold) <= threshold  # (B, N)
+    near = obj.distance_lower_bound(p_obj.detach(), scale) <= threshold  # (B, N)
     sd = torch.full((B, p_obj.shape[1]), -torch.inf, dtype=hand.dtype, device=p_obj.device)
     normal = torch.zeros_like(p_obj.detach())
     if near.any():
@@ -90,56 +92,6 @@ def squeeze_targets(hand: HandModel, obj, grasps: GraspBatch, *, threshold: floa
         grad = torch.zeros_like(joints)
     out = clamp_joints(joints.detach() - step * grad)
     return out.to(dtype=grasps.joints.dtype, device=grasps.joints.device)
-
-
-def piece_distance_lower_bound(obj, points: torch.Tensor, scale: torch.Tensor, *,
-                               bound_at: float = float("inf")) -> torch.Tensor:
-    """A lower bound on the distance from ``points (B, N, 3)`` to the object at ``scale
-    (B, N)``: ``min over pieces of max over a piece's face planes`` of the plane distance.
-
-    For a convex piece the largest face-plane distance never exceeds the Euclidean
-    distance outside, and is <= 0 exactly inside; the union's distance is the minimum
-    over pieces. Points whose bounding-sphere bound already exceeds ``bound_at`` (m) keep
-    that (weaker but valid) bound and skip the plane test. Returns ``(B, N)`` metres
-    (<= 0 inside).
-    """
-    planes, centre, radius = _piece_planes(obj)
-    planes = planes.to(device=points.device, dtype=points.dtype)  # (K, F, 4)
-    centre = centre.to(device=points.device, dtype=points.dtype)  # (K, 3)
-    radius = radius.to(device=points.device, dtype=points.dtype)  # (K,)
-    sc = scale.reshape(-1)
-    p = (points / scale[..., None]).reshape(-1, 3)  # normalised frame
-    # bounding spheres first: |p - c| - r <= the distance to the piece
-    out = ((torch.cdist(p, centre) - radius).amin(-1)).clamp_min(0)  # (n,)
-    close = (out * sc <= bound_at).nonzero().flatten()
-    for chunk in close.split(8192):
-        s = torch.einsum("kfi,ni->nkf", planes[..., :3], p[chunk]) + planes[..., 3]  # (n, K, F)
-        out[chunk] = s.amax(-1).amin(-1)
-    return out.reshape(points.shape[:-1]) * scale
-
-
-def _piece_planes(obj) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Per piece: ``(K, F, 4)`` unit outward face planes ``n . p + c`` (padded with
-    never-binding planes), ``(K, 3)`` centres, ``(K,)`` bounding radii; normalised frame,
-    cached per object."""
-    cached = _PLANES.get(obj)
-    if cached is not None:
-        return cached
-    centre = torch.as_tensor(np.stack([p.vertices.mean(0) for p in obj.pieces]), dtype=torch.float64)
-    radius = torch.as_tensor([float(np.linalg.norm(p.vertices - p.vertices.mean(0), axis=1).max())
-                              for p in obj.pieces], dtype=torch.float64)
-    rows = []
-    for piece in obj.pieces:
-        n = torch.tensor(np.asarray(piece.face_normals), dtype=torch.float64)  # (F, 3)
-        a = torch.tensor(np.asarray(piece.triangles[:, 0]), dtype=torch.float64)  # (F, 3)
-        rows.append(torch.cat([n, -(n * a).sum(-1, keepdim=True)], 1))
-    fmax = max(len(r) for r in rows)
-    planes = torch.zeros(len(rows), fmax, 4, dtype=torch.float64)
-    planes[..., 3] = -1e9  # padding never the max
-    for i, r in enumerate(rows):
-        planes[i, : len(r)] = r
-    _PLANES[obj] = planes, centre, radius
-    return _PLANES[obj]
 
 
 def pregrasp_squeeze_joints(joints: torch.Tensor, *, pregrasp_factor: float = 0.9,

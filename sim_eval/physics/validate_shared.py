@@ -90,17 +90,17 @@ def run_protocol(ds: DexGraspNetDataset, name: str, overrides: dict, *, workers:
     rows = {}
     totals = {k: [] for k in CONDITIONS}
     t0 = time.perf_counter()
+    jobs = [(c, cond, g) for i, c in enumerate(codes)
+            for cond, g in controls(grasps[c], grasps[codes[i - 1]]).items()]
     with HoldTestPool(workers=workers) as pool:
-        for i, c in enumerate(codes):
-            conds = controls(grasps[c], grasps[codes[i - 1]])
-            rows[c] = {}
-            for cond, g in conds.items():
-                r = pool.run(objs[c], g, protocol=protocol)
-                totals[cond].append(r)
-                rows[c][cond] = r.summary()
-                print(f"  {c[:40]:40s} {cond:13s} n={len(r):4d} all={r.success_all.mean():6.1%} "
-                      f"any={r.success_any.mean():6.1%} {r.seconds:6.1f}s {rows[c][cond]['failure_reasons']}",
-                      flush=True)
+        results = pool.run_many(((objs[c], g) for c, _, g in jobs), protocol=protocol)
+        for (c, cond, _), r in zip(jobs, results):
+            rows.setdefault(c, {})
+            totals[cond].append(r)
+            rows[c][cond] = r.summary()
+            print(f"  {c[:40]:40s} {cond:13s} n={len(r):4d} all={r.success_all.mean():6.1%} "
+                  f"any={r.success_any.mean():6.1%} {r.seconds:6.1f}s {rows[c][cond]['failure_reasons']}",
+                  flush=True)
     wall = time.perf_counter() - t0
     overall = {k: HoldResult.cat(v).summary() for k, v in totals.items()}
     n_sim = sum(len(r) for v in totals.values() for r in v)

@@ -5,11 +5,9 @@ and the 6-D convex hull (qhull, one grasp at a time).
 """
 import numpy as np
 import pytest
-import torch
 
 from sim_eval.metrics.q1 import grasp_contacts, q1_from_contacts
 
-from conftest import SHARED
 
 
 @pytest.fixture(scope="module")
