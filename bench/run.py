@@ -51,11 +51,17 @@ def open_dataset(spec: str):
 
 
 def _git_commit() -> str:
+    """HEAD's hash, with ``-dirty`` when the working tree has uncommitted changes."""
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], capture_output=True, text=True,
+                              cwd=Path(__file__).parent, timeout=10).stdout.strip()
+
     try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                              cwd=Path(__file__).parent, timeout=10).stdout.strip() or "unknown"
+        head = git("rev-parse", "HEAD")
+        dirty = bool(git("status", "--porcelain", "--untracked-files=no"))
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+    return (head + ("-dirty" if dirty else "")) if head else "unknown"
 
 
 def _versions() -> dict[str, str]:

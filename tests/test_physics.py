@@ -111,7 +111,7 @@ def test_invalid_input_and_good_grasp_in_one_batch(box, hand):
 
 def test_diverging_simulation_is_unstable(box, hand, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # MuJoCo writes its warning to ./MUJOCO_LOG.TXT
-    absurd = get_protocol("dexgraspnet", kp=1e9, force_limit_scale=None, timestep=0.01,
+    absurd = get_protocol("dexgraspnet", kp=1e9, force_limit_scale=None, timestep=0.01, joint_limits="mjcf",
                           penetration_gate=None)
     q = torch.zeros(1, 22, dtype=torch.float64)
     r = six_direction_test(box, _grasp([0.0, 0.0, 0.5], joints=q), protocol=absurd, hand=hand)

@@ -7,8 +7,9 @@ Pipeline, per call:
 
 1. Input checks per grasp: non-finite values, a non-rotation or a scale <= 0 make that
    grasp fail with reason ``"invalid_input"`` (never an exception for one bad grasp).
-   Joints are clamped into the MJCF limits for simulation (about half of DexGraspNet's
-   grasps are slightly outside; DexGraspNet did not clamp).
+   Joints are clamped into the MJCF limits for simulation unless
+   ``protocol.joint_limits == "none"`` (about half of DexGraspNet's grasps are outside
+   them; DexGraspNet did not clamp).
 2. Penetration gate (torch, batched): ``max`` over ``penetration_points`` object surface
    points of the hand's signed distance; deeper than ``protocol.penetration_gate`` ->
    ``"penetration"``, no simulation.
@@ -218,9 +219,11 @@ def prepare_grasps(obj, grasps: GraspBatch, *, protocol: Protocol, hand: HandMod
     valid = _valid_mask(grasps)
     g = grasps.to(device=hand.device, dtype=torch.float64)
     eye = torch.eye(3, dtype=torch.float64)
+    limited = protocol.joint_limits == "mjcf"
+    joints = torch.where(valid[:, None], g.joints, 0.0)
     safe = GraspBatch(torch.where(valid[:, None], g.translation, 0.0),
                       torch.where(valid[:, None, None], g.rotation, eye),
-                      clamp_joints(torch.where(valid[:, None], g.joints, 0.0)),
+                      clamp_joints(joints) if limited else joints,
                       torch.where(valid, g.scale, 1.0))
     reason = np.where(valid.numpy(), "", "invalid_input").astype(object)
     pen = np.full(B, np.nan)
@@ -244,7 +247,7 @@ def prepare_grasps(obj, grasps: GraspBatch, *, protocol: Protocol, hand: HandMod
             idx = todo[s:s + chunk]
             part = GraspBatch(safe.translation[idx], safe.rotation[idx], safe.joints[idx], safe.scale[idx])
             target[idx] = squeeze_targets(hand_sq, obj, part, threshold=protocol.squeeze_threshold,
-                                          distance=protocol.squeeze_distance, step=protocol.squeeze_step)
+                                          distance=protocol.squeeze_distance, step=protocol.squeeze_step, clamp=limited)
     else:
         start, target = pregrasp_squeeze_joints(safe.joints, pregrasp_factor=protocol.pregrasp_factor,
                                                 squeeze_factor=protocol.squeeze_factor)

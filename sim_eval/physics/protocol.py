@@ -114,6 +114,16 @@ class Protocol:
         friction: sliding coefficient (hand and object; MuJoCo takes the max).
         torsional_friction: m, used when ``condim >= 4``.
         condim: 3 (no torsion) or 4 (torsional friction) or 6.
+        joint_limits: ``"mjcf"`` clamps each grasp's joints (and the actuator targets)
+            into the MJCF limits and simulates limited joints; ``"none"`` simulates the
+            grasp as given, with unlimited joints and actuator targets. About half of
+            DexGraspNet's validated grasps lie outside the MJCF limits (by up to 0.58 rad);
+            clamping them is what pushes 56 of the 58 gated positives past the 5 mm
+            penetration gate (2 exceed it unclamped). ``dexgraspnet`` uses ``"none"``,
+            as DexGraspNet's Isaac test did not enforce them: on the 1,141 shared grasps
+            success_all 86.2% -> 92.6% (controls: palm away 1.9 -> 1.4%, open hand 0 -> 0%,
+            other object 0.6 -> 0.6%). ``dexgraspbench`` keeps ``"mjcf"`` (its hands are
+            limited). A method's joint-limit violations are a separate matter for its table.
         cone: ``"elliptic"`` or ``"pyramidal"``. impratio: friction-to-normal
             impedance ratio.
         solref: contact (timeconst s, dampratio). solimp: contact impedance
@@ -180,6 +190,7 @@ class Protocol:
     kp: float = 200.0
     kv: float = 0.0
     force_limit_scale: float | None = 1.0
+    joint_limits: str = "none"
     hand_self_collision: bool = True
     object_density: float | None = 500.0
     object_mass: float | None = None
@@ -202,6 +213,8 @@ class Protocol:
     def __post_init__(self) -> None:
         if self.closing not in ("squeeze_gradient", "pregrasp_squeeze"):
             raise ValueError(f"closing: expected 'squeeze_gradient' or 'pregrasp_squeeze', got {self.closing!r}")
+        if self.joint_limits not in ("mjcf", "none"):
+            raise ValueError(f"joint_limits: expected 'mjcf' or 'none', got {self.joint_limits!r}")
         if self.cone not in ("elliptic", "pyramidal"):
             raise ValueError(f"cone: expected 'elliptic' or 'pyramidal', got {self.cone!r}")
         if self.condim not in (1, 3, 4, 6):
@@ -249,7 +262,7 @@ class Protocol:
 PRESETS: dict[str, Protocol] = {
     "dexgraspnet": Protocol(),
     "dexgraspbench": Protocol(
-        name="dexgraspbench", closing="pregrasp_squeeze", friction=0.6,
+        name="dexgraspbench", closing="pregrasp_squeeze", friction=0.6, joint_limits="mjcf",
         object_density=None, object_mass=0.1, settle_time=0.6, close_time=0.4,
         hold_time=2.0, load_per_kg=10.0, max_displacement=0.05, require_contact=False,
     ),

@@ -141,7 +141,12 @@ def _hand_spec(protocol: Protocol) -> mujoco.MjSpec:
 
     if len(spec.actuators) != NUM_JOINTS:
         raise RuntimeError(f"palm-rooted hand: expected {NUM_JOINTS} actuators, got {len(spec.actuators)}")
+    if protocol.joint_limits == "none":
+        for joint in spec.joints:
+            joint.limited = mujoco.mjtLimited.mjLIMITED_FALSE
     for act in spec.actuators:
+        if protocol.joint_limits == "none":
+            act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
         act.gainprm[0] = protocol.kp
         act.biasprm[1] = -protocol.kp
         act.biasprm[2] = -protocol.kv

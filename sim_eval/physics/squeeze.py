@@ -44,7 +44,7 @@ def clamp_joints(joints: torch.Tensor) -> torch.Tensor:
 
 
 def squeeze_targets(hand: HandModel, obj, grasps: GraspBatch, *, threshold: float = 0.001,
-                    distance: float = 0.001, step: float = 500.0) -> torch.Tensor:
+                    distance: float = 0.001, step: float = 500.0, clamp: bool = True) -> torch.Tensor:
     """DexGraspNet's pre-squeezed joint targets (see the module doc).
 
     Args:
@@ -54,7 +54,7 @@ def squeeze_targets(hand: HandModel, obj, grasps: GraspBatch, *, threshold: floa
         threshold, distance: m. step: gradient step on the joints.
 
     Returns:
-        ``(B, 22)`` joint targets, clamped into the joint limits, detached, dtype of
+        ``(B, 22)`` joint targets, clamped into the joint limits unless ``clamp=False``, detached, dtype of
         ``grasps.joints``.
     """
     B = len(grasps)
@@ -90,7 +90,8 @@ def squeeze_targets(hand: HandModel, obj, grasps: GraspBatch, *, threshold: floa
     (grad,) = torch.autograd.grad(energy, joints, allow_unused=True)
     if grad is None:  # no link admitted anywhere: targets = joints
         grad = torch.zeros_like(joints)
-    out = clamp_joints(joints.detach() - step * grad)
+    out = joints.detach() - step * grad
+    out = clamp_joints(out) if clamp else out
     return out.to(dtype=grasps.joints.dtype, device=grasps.joints.device)
 
 
