@@ -133,3 +133,32 @@ def test_fibonacci_directions_and_binning_edges():
     # out-of-limit joints land in the end bins, not out of range
     q = np.tile(np.array(JOINT_UPPER) + 1.0, (3, 1))
     assert D.delta_q(q) == 100 / 16
+
+
+def test_grasp_contacts_match_the_exhaustive_reference(hand64):
+    """The pruned search picks the same contact per link as exact distances for every point."""
+    from dgtr.objects.model import ObjectModel
+    from sim_eval.metrics.q1 import grasp_contacts
+    import trimesh
+
+    obj = ObjectModel([trimesh.creation.box(extents=[1.0, 0.6, 0.4]),
+                       trimesh.creation.icosphere(radius=0.35).apply_translation([0.5, 0, 0])], dtype=torch.float64)
+    gen = torch.Generator().manual_seed(4)
+    # hands around the object, some touching, some penetrating, some far
+    t = torch.randn(12, 3, generator=gen, dtype=torch.float64) * 0.04
+    g = GraspBatch(t, random_rotations(12, seed=4), random_joints(12, seed=4), torch.full((12,), 0.1, dtype=torch.float64))
+    P, N, V = grasp_contacts(hand64, obj, g)
+    T = hand64.link_poses(g)
+    p = hand64.surface_points(T)
+    sd = obj.signed_distance(p, 0.1)  # (B, 1024) exact, every point
+    L = hand64.num_links
+    for b in range(12):
+        for l in range(L):
+            m = hand64.surface_link == l
+            best = sd[b, m].max()
+            assert V[b, l] == bool(best > -0.01)
+            if V[b, l]:
+                i = torch.nonzero(m).flatten()[sd[b, m].argmax()]
+                _, c, _ = obj.closest(p[b, i][None], 0.1)
+                assert np.allclose(P[b, l], c[0].numpy(), atol=1e-9)
+    assert V.sum() > 12  # the case is not vacuous

@@ -324,9 +324,15 @@ class ObjectModel:
         return idx, inside
 
     def _plane_values(self, p: torch.Tensor) -> torch.Tensor:
-        """``p (n, 3)`` -> ``(n, K, F)`` signed plane values of every piece face (> 0: outside it)."""
-        pl = self._t["planes"]
-        return torch.einsum("kfi,ni->nkf", pl[..., :3], p) + pl[..., 3]
+        """``p (n, 3)`` -> ``(n, K, F)`` signed plane values of every piece face (> 0: outside it).
+
+        One GEMM against the stacked planes, in slices that bound the ``(n, K F)`` buffer.
+        """
+        pl = self._t["planes"]  # (K, F, 4)
+        K, F = pl.shape[:2]
+        W, c = pl[..., :3].reshape(K * F, 3).T, pl[..., 3].reshape(K * F)
+        rows = max(1, 4_000_000 // (K * F))
+        return torch.cat([torch.addmm(c, q, W) for q in p.split(rows)]).reshape(len(p), K, F)
 
     def _brute_force_nearest(self, p: torch.Tensor) -> torch.Tensor:
         """Reference: index of the nearest union-boundary triangle by exhaustive search."""

@@ -54,20 +54,29 @@ def grasp_contacts(hand, obj, grasps, *, threshold: float = CONTACT_THRESHOLD, c
             p = hand.surface_points(T)  # (b, N, 3)
             scale = g.scale[:, None].to(obj.dtype)
             pq = p.to(obj.dtype)
-            # Exact distances only where they can matter: a point whose cheap lower bound
-            # is past the threshold has sd <= -bound < -threshold, so it can neither make
-            # its link valid nor beat a point that does.
-            lb = obj.distance_lower_bound(pq, scale)  # (b, N)
-            near = lb <= threshold
-            sd = -lb
-            if near.any():
-                sd = sd.clone()
-                sd[near] = obj.signed_distance(pq[near], scale.expand_as(lb)[near])
+            # Exact distances only where they can change the answer. ``ub = -lower bound``
+            # caps each point's signed distance. Round 1 evaluates, per link, the point
+            # with the highest cap; round 2 every point whose cap still beats its link's
+            # best exact value. Points past the threshold can never make a link valid.
+            b, N = pq.shape[:2]
+            link = hand.surface_link.to(pq.device).expand(b, N)
+            ub = -obj.distance_lower_bound(pq, scale)  # (b, N) >= the true signed distance
+            ub = torch.where(ub > -threshold, ub, -torch.inf)
+            sd = torch.full_like(ub, -torch.inf)
+            known = torch.zeros_like(ub, dtype=torch.bool)
+            for round_ in range(2):
+                if round_ == 0:
+                    cap = ub.new_full((b, L), -torch.inf).scatter_reduce(1, link, ub, reduce="amax")
+                    need = (ub == cap.gather(1, link)) & torch.isfinite(ub)
+                else:
+                    best = sd.new_full((b, L), -torch.inf).scatter_reduce(1, link, sd, reduce="amax")
+                    need = ~known & (ub > best.gather(1, link))
+                if need.any():
+                    sd[need] = obj.signed_distance(pq[need], scale.expand_as(ub)[need])
+                    known |= need
             # per link: the deepest (largest signed distance) surface point
-            b, N = sd.shape
-            link = hand.surface_link.to(sd.device).expand(b, N)
             best = sd.new_full((b, L), -torch.inf).scatter_reduce(1, link, sd, reduce="amax")  # (b, L)
-            is_best = sd == best.gather(1, link)
+            is_best = known & (sd == best.gather(1, link))
             # index of the (first) best point of each link
             cand = torch.where(is_best, torch.arange(N, device=sd.device).expand(b, N), N)
             first = torch.full((b, L), N, device=sd.device, dtype=torch.long).scatter_reduce(
