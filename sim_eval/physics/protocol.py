@@ -31,8 +31,10 @@ grasps, see ``sim_eval/physics/README.md``):
 - ``kp`` and ``timestep`` go together: a finger joint (armature 1 g m^2) under
   ``kp`` oscillates at ``sqrt(kp / 0.001)`` rad/s and the semi-implicit step is stable
   only for ``omega * dt < 2``: kp 1000 needs dt <= 1 ms (at 1/240 s it diverges);
-  ``kp = 200`` with ``dt = 2 ms`` gives ``omega dt = 0.9`` and, because the actuators
-  are saturated anyway, the same grip at half the steps.
+  ``kp = 200`` with ``dt = 3 ms`` gives ``omega dt = 1.34`` and, because the actuators
+  are saturated anyway, the same grip at a third of the steps. Measured on the 1,141
+  shared grasps (joint_limits none): dt 2 ms -> 92.6% success_all, controls 1.4 / 0.0 /
+  0.6%; dt 3 ms -> 92.3%, controls 1.6 / 0.0 / 0.5%, in 3/4 of the wall time.
 - ``cone = elliptic`` with ``impratio = 10``: elliptic cones are MuJoCo's exact
   Coulomb model and a high impratio makes friction nearly hard (little creep), which
   is what a PhysX-style high-friction hold needs. ``condim = 4`` adds torsional
@@ -66,7 +68,7 @@ grasps, see ``sim_eval/physics/README.md``):
   finger slams to its joint limit), so it is not what DexGraspNet does. We did not
   reproduce the prototype's 18 mm (unverified guess: a different point set or
   measure -- DexGraspNet samples its visual meshes, we sample collision capsules).
-- ``timestep = 0.002, kp = 200`` kept: the prototype's ``timestep = 0.001, kp = 1000``
+- ``kp = 200`` (then at ``timestep = 0.002``) kept: the prototype's ``timestep = 0.001, kp = 1000``
   measured the same 80.0% on the quick subset (controls equal) at twice the steps.
 - ``friction = 3.0`` for DexGraspNet (its PhysX value), ``0.6`` for DexGraspBench.
 """
@@ -173,7 +175,7 @@ class Protocol:
     squeeze_points: int = 1024
     pregrasp_factor: float = 0.9
     squeeze_factor: float = 1.1
-    timestep: float = 0.002
+    timestep: float = 0.003
     integrator: str = "implicitfast"
     solver: str = "Newton"
     iterations: int = 50
