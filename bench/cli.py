@@ -70,23 +70,9 @@ def _add_run(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", type=Path, required=True, help="output folder (summary.csv, grasps.csv, objects.csv, manifest.json)")
 
 
-def _parse_overrides(items: list[str]) -> dict:
-    import ast
-
-    out = {}
-    for item in items:
-        key, eq, value = item.partition("=")
-        if not eq or not key:
-            raise ValueError(f"--set {item!r}: expected FIELD=VALUE")
-        try:
-            out[key] = ast.literal_eval(value)
-        except (ValueError, SyntaxError):
-            out[key] = value  # a bare word, e.g. --set cone=elliptic
-    return out
-
-
 def _run_run(args: argparse.Namespace) -> int:
     from bench.run import SUMMARY_COLUMNS, run_benchmark
+    from sim_eval.provenance import parse_overrides
 
     for name, v in (("--grasps-per-object", args.grasps_per_object), ("--max-objects", args.max_objects),
                     ("--workers", args.workers)):
@@ -96,7 +82,7 @@ def _run_run(args: argparse.Namespace) -> int:
     if not methods:
         raise ValueError("--methods: give at least one method name")
     rows = run_benchmark(dataset=args.dataset, methods=methods, protocol=args.protocol,
-                         protocol_overrides=_parse_overrides(args.overrides),
+                         protocol_overrides=parse_overrides(args.overrides),
                          grasps_per_object=args.grasps_per_object, max_objects=args.max_objects,
                          seed=args.seed, workers=args.workers, out=args.out, progress=sys.stderr.isatty())
     print(" | ".join(SUMMARY_COLUMNS))

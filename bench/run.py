@@ -19,14 +19,14 @@ from __future__ import annotations
 
 import csv
 import json
-import platform
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+
+from sim_eval.provenance import git_commit, package_versions
 
 __all__ = ["run_benchmark", "SUMMARY_COLUMNS", "open_dataset"]
 
@@ -48,32 +48,6 @@ def open_dataset(spec: str):
     if rest and len(kind) > 1:
         raise ValueError(f"--dataset {spec!r}: unknown kind {kind!r}; expected dexgraspnet:PATH or mini")
     return DexGraspNetDataset(spec)
-
-
-def _git_commit() -> str:
-    """HEAD's hash, with ``-dirty`` when the working tree has uncommitted changes."""
-    def git(*args: str) -> str:
-        return subprocess.run(["git", *args], capture_output=True, text=True,
-                              cwd=Path(__file__).parent, timeout=10).stdout.strip()
-
-    try:
-        head = git("rev-parse", "HEAD")
-        dirty = bool(git("status", "--porcelain", "--untracked-files=no"))
-    except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    return (head + ("-dirty" if dirty else "")) if head else "unknown"
-
-
-def _versions() -> dict[str, str]:
-    import importlib.metadata as md
-
-    out = {"python": platform.python_version()}
-    for pkg in ("torch", "mujoco", "numpy", "scipy", "trimesh", "pytorch_kinematics", "dgtr-bench"):
-        try:
-            out[pkg] = md.version(pkg)
-        except md.PackageNotFoundError:
-            out[pkg] = "absent"
-    return out
 
 
 def _finite(grasps) -> np.ndarray:
@@ -122,7 +96,7 @@ def run_benchmark(*, dataset: str, methods: list[str], protocol: str = "dexgrasp
     out.mkdir(parents=True, exist_ok=True)
     manifest = dict(command=sys.argv, dataset=dataset, methods=methods, protocol=proto.to_dict(),
                     grasps_per_object=grasps_per_object, max_objects=max_objects, seed=seed,
-                    workers=workers, objects=codes, git_commit=_git_commit(), versions=_versions(),
+                    workers=workers, objects=codes, git_commit=git_commit(), versions=package_versions(),
                     started=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2, default=str))
 

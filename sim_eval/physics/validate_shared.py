@@ -19,12 +19,9 @@ writes the full record (protocol, counts, failure reasons, timings) as JSON to `
 from __future__ import annotations
 
 import argparse
-import ast
 import dataclasses
 import json
 import os
-import platform
-import subprocess
 import time
 from pathlib import Path
 
@@ -32,6 +29,7 @@ import numpy as np
 import torch
 
 from dgtr.data.dexgraspnet import DexGraspNetDataset
+from sim_eval.provenance import git_commit, package_versions, parse_overrides
 from dgtr.grasp import GraspBatch
 from sim_eval.physics.hold_test import HoldResult
 from sim_eval.physics.pool import HoldTestPool
@@ -58,27 +56,6 @@ def _subset(g: GraspBatch, n: int | None) -> GraspBatch:
         return g
     idx = torch.as_tensor(np.unique(np.linspace(0, len(g) - 1, n).round().astype(int)))
     return GraspBatch(g.translation[idx], g.rotation[idx], g.joints[idx], g.scale[idx])
-
-
-def _parse_overrides(items: list[str]) -> dict:
-    out = {}
-    for it in items:
-        k, sep, v = it.partition("=")
-        if not sep:
-            raise SystemExit(f"--set: expected KEY=VALUE, got {it!r}")
-        try:
-            out[k] = ast.literal_eval(v)
-        except (ValueError, SyntaxError):
-            out[k] = v
-    return out
-
-
-def _git_hash() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                              check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError) as e:
-        return f"unknown ({e})"
 
 
 def run_protocol(ds: DexGraspNetDataset, name: str, overrides: dict, *, workers: int,
@@ -131,7 +108,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default=None, help="JSON record (default runs/physics_validation.json)")
     args = ap.parse_args(argv)
     ds = DexGraspNetDataset(args.root)
-    overrides = _parse_overrides(args.set)
+    try:
+        overrides = parse_overrides(args.set)
+    except ValueError as e:
+        raise SystemExit(str(e)) from None
     records = []
     for name in args.protocol or ["dexgraspnet"]:
         print(f"protocol {name} {overrides or ''}", flush=True)
@@ -140,8 +120,7 @@ def main(argv: list[str] | None = None) -> int:
         print(render(rec), flush=True)
     out = Path(args.out or "runs/physics_validation.json")
     out.parent.mkdir(parents=True, exist_ok=True)
-    meta = dict(git=_git_hash(), python=platform.python_version(), torch=torch.__version__,
-                mujoco=__import__("mujoco").__version__, root=str(args.root),
+    meta = dict(git=git_commit(), versions=package_versions(), root=str(args.root),
                 max_per_object=args.max_per_object, cpu_count=os.cpu_count())
     out.write_text(json.dumps(dict(meta=meta, records=records), indent=1, default=str))
     print(f"wrote {out}")

@@ -1,0 +1,53 @@
+"""What a results file records about where it came from: git commit, package versions,
+and the ``--set FIELD=VALUE`` parser shared by every command that takes protocol overrides."""
+from __future__ import annotations
+
+import ast
+import importlib.metadata as md
+import platform
+import subprocess
+from pathlib import Path
+
+__all__ = ["git_commit", "package_versions", "parse_overrides"]
+
+_PACKAGES = ("torch", "mujoco", "numpy", "scipy", "trimesh", "pytorch_kinematics", "dgtr-bench")
+
+
+def git_commit() -> str:
+    """HEAD's hash, with ``-dirty`` when tracked files have uncommitted changes; ``unknown``
+    outside a git checkout."""
+    def git(*args: str) -> str:
+        return subprocess.run(["git", *args], capture_output=True, text=True,
+                              cwd=Path(__file__).parent, timeout=10).stdout.strip()
+
+    try:
+        head = git("rev-parse", "HEAD")
+        dirty = bool(git("status", "--porcelain", "--untracked-files=no"))
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return (head + ("-dirty" if dirty else "")) if head else "unknown"
+
+
+def package_versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for pkg in _PACKAGES:
+        try:
+            out[pkg] = md.version(pkg)
+        except md.PackageNotFoundError:
+            out[pkg] = "absent"
+    return out
+
+
+def parse_overrides(items: list[str]) -> dict:
+    """``["kp=1000", "cone=pyramidal"]`` -> ``{"kp": 1000, "cone": "pyramidal"}``: values are
+    Python literals where they parse, bare strings otherwise."""
+    out = {}
+    for item in items:
+        key, eq, value = item.partition("=")
+        if not eq or not key:
+            raise ValueError(f"--set {item!r}: expected FIELD=VALUE")
+        try:
+            out[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            out[key] = value
+    return out
