@@ -13,7 +13,9 @@ Writes, under ``--out DIR``:
 Aggregation: ``q1``, ``pen_cm`` are means over grasps; ``eta_np``, ``eta_tb``,
 ``success_any``, ``success_all`` are % of grasps; ``delta_*`` are per-object occupancies
 averaged over objects. A grasp with non-finite values counts as failed everywhere
-(Q1 = 0, not non-penetrating, not held) and is left out of the Pen mean.
+(Q1 = 0, not non-penetrating, not held) and is left out of the Pen mean. An object for
+which a method returns no grasps counts in ``n_objects`` with zero diversity (and adds
+no grasps to the rates).
 """
 from __future__ import annotations
 
@@ -111,8 +113,8 @@ def run_benchmark(*, dataset: str, methods: list[str], protocol: str = "dexgrasp
     gw.writerow(grasp_cols)
     ow.writerow(object_cols)
     hand = HandModel()
-    per_method: dict[str, dict[str, list]] = {m: dict(q1=[], pen=[], any=[], all=[], dt=[], dr=[], dq=[])
-                                             for m in methods}
+    per_method: dict[str, dict] = {m: dict(objects=0, q1=[], pen=[], any=[], all=[], dt=[], dr=[], dq=[])
+                                   for m in methods}
     bar = None
     if progress:
         from tqdm import tqdm
@@ -125,7 +127,12 @@ def run_benchmark(*, dataset: str, methods: list[str], protocol: str = "dexgrasp
                 object_points, _ = obj.surface_points(PEN_POINTS, seed=seed)
                 for name, method in zip(methods, method_objs):
                     grasps = method.predict(ds, code, k=grasps_per_object, seed=seed)
-                    if len(grasps) == 0:
+                    acc = per_method[name]
+                    acc["objects"] += 1
+                    if len(grasps) == 0:  # counts as an object with zero diversity, no grasps
+                        ow.writerow([name, code, 0, "", "", "", ""] + ["0.0000"] * 5 + ["0.00"])
+                        for k in ("dt", "dr", "dq"):
+                            acc[k].append(0.0)
                         if bar:
                             bar.update(1)
                         continue
@@ -145,7 +152,6 @@ def run_benchmark(*, dataset: str, methods: list[str], protocol: str = "dexgrasp
                                                               "pca_diversity")] + [f"{r['seconds']:.2f}"])
                     gfile.flush()
                     ofile.flush()
-                    acc = per_method[name]
                     acc["q1"].append(r["q1"])
                     acc["pen"].append(r["pen_cm"])
                     acc["any"].append(s_any)
@@ -168,7 +174,7 @@ def run_benchmark(*, dataset: str, methods: list[str], protocol: str = "dexgrasp
             continue
         q, pen = np.concatenate(acc["q1"]), np.concatenate(acc["pen"])
         pen_np = np.where(np.isnan(pen), np.inf, pen)  # an invalid grasp is not non-penetrating
-        rows.append(dict(method=name, protocol=proto.name, n_objects=len(acc["q1"]), n_grasps=len(q),
+        rows.append(dict(method=name, protocol=proto.name, n_objects=acc["objects"], n_grasps=len(q),
                          q1=q.mean(), pen_cm=np.nanmean(pen), eta_np=eta_np(pen_np), eta_tb=eta_tb(q),
                          success_any=100 * np.concatenate(acc["any"]).mean(),
                          success_all=100 * np.concatenate(acc["all"]).mean(),

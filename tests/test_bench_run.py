@@ -68,4 +68,22 @@ def test_nan_grasp_fails_and_the_run_goes_on(tmp_path):
     rows = list(csv.DictReader((out / "grasps.csv").open()))
     assert [r["reason"] for r in rows][1] == "invalid_input" and rows[1]["q1"] == "0.000000"
     summary = next(csv.DictReader((out / "summary.csv").open()))
-    assert summary["n_grasps"] == "2" and float(summary["eta_np"]) <= 50.0
+    assert summary["n_grasps"] == "2"
+    valid_np = float(rows[0]["pen_cm"]) < 0.5
+    assert float(summary["eta_np"]) == 50.0 * valid_np  # the NaN grasp is never non-penetrating
+
+
+def test_summary_aggregates_match_the_per_grasp_and_per_object_files(run_dir):
+    import numpy as np
+
+    s = next(csv.DictReader((run_dir / "summary.csv").open()))
+    g = list(csv.DictReader((run_dir / "grasps.csv").open()))
+    o = list(csv.DictReader((run_dir / "objects.csv").open()))
+    q1 = np.array([float(r["q1"]) for r in g])
+    pen = np.array([float(r["pen_cm"]) for r in g])
+    assert float(s["q1"]) == pytest.approx(q1.mean(), abs=1e-4)
+    assert float(s["pen_cm"]) == pytest.approx(pen.mean(), abs=1e-4)
+    assert float(s["eta_np"]) == pytest.approx(100 * (pen < 0.5).mean(), abs=1e-3)
+    for k in ("delta_t", "delta_r", "delta_q"):  # averaged over objects, not grasps
+        assert float(s[k]) == pytest.approx(np.mean([float(r[k]) for r in o]), abs=1e-3)
+        assert float(s[k]) >= 100 / 16 - 1e-9

@@ -70,6 +70,25 @@ def test_hostile_pickle_runs_no_code(tmp_path):
     assert marker.exists()
 
 
+def test_raw_buffer_object_array_is_refused(tmp_path):
+    """An allowed global abused: ndarray(shape, dtype=object, buffer=bytes) would build an
+    array of attacker-chosen object pointers (a segfault or worse). Run in a subprocess
+    so a regression crashes that process, not the suite."""
+    code = (
+        "import io, pickle, sys, numpy as np\n"
+        "from dgtr.data.safe_pickle import RestrictedUnpickler, UnsafePickleError\n"
+        "class Evil:\n"
+        "    def __reduce__(self):\n"
+        "        return (np.ndarray, ((1,), np.dtype(object), b'A' * 8))\n"
+        "try:\n"
+        "    RestrictedUnpickler(io.BytesIO(pickle.dumps(Evil(), protocol=4))).load()\n"
+        "except UnsafePickleError as e:\n"
+        "    print('refused:', e); sys.exit(0)\n"
+        "sys.exit(3)\n")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0 and "refused" in r.stdout, (r.returncode, r.stdout, r.stderr)
+
+
 def test_plain_arrays_and_corrupt_files(tmp_path):
     p = tmp_path / "plain.npy"
     np.save(p, np.arange(5.0))

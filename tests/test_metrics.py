@@ -93,6 +93,8 @@ def test_q1_zero_when_penetrating_or_far(hand64):
                    random_rotations(2, seed=2), random_joints(2, seed=2), torch.full((2,), 0.08, dtype=torch.float64))
     q = q1(hand64, obj, g, penetration_m=np.array([0.02, 0.0]))
     assert q.tolist() == [0.0, 0.0]  # gated by penetration; no contact within 1 cm
+    # the gate is what zeroes the first: a hand inside a sphere touches it all around
+    assert q1(hand64, obj, g)[0] > 0
 
 
 def _batch(t, R, q):

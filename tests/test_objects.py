@@ -57,6 +57,14 @@ def test_union_of_boxes_exact_inside_and_out():
     assert torch.allclose(n.norm(dim=-1), torch.ones(len(p), dtype=torch.float64), atol=1e-9)
 
 
+def test_queries_accept_other_dtypes():
+    obj = ObjectModel(_l_pieces())  # float32
+    p = torch.tensor([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0]], dtype=torch.float64)
+    assert obj.contains(p, 0.5).tolist() == [True, False]
+    assert obj.signed_distance(p, torch.tensor([0.5, 0.5], dtype=torch.float64)).dtype == torch.float32
+    assert obj.distance_lower_bound(p).shape == (2,)
+
+
 def test_scale_and_gradient():
     obj = ObjectModel(_l_pieces(), dtype=torch.float64)
     p = torch.tensor([[0.5, 0.1, 0.0], [0.0, 0.0, 0.05]], dtype=torch.float64)

@@ -250,7 +250,8 @@ class ObjectModel:
     # ------------------------------------------------------------------ queries
     def contains(self, points: torch.Tensor, scale: float | torch.Tensor = 1.0) -> torch.Tensor:
         """``points (..., 3)`` -> ``(...)`` bool, inside the union of pieces."""
-        p = self._prepare(points) / _as_col(scale, points)
+        p = self._prepare(points)
+        p = p / _as_col(scale, p)
         out = [(self._plane_values(c).amax(-1) <= 0).any(-1) for c in p.reshape(-1, 3).split(_CHUNK)]
         return torch.cat(out).reshape(p.shape[:-1])
 

@@ -11,7 +11,8 @@ choices made here:
 - **delta_r**: the palm rotation's three static-axis xyz Euler angles (DexGraspNet's
   ``WRJR*``, ``ex, ez`` in ``(-pi, pi]``, ``ey`` in ``[-pi/2, pi/2]``) are each binned
   into 16 equal bins over ``[-pi, pi]``; the three occupancies are averaged. Note
-  ``ey`` can reach only the middle 8 bins, so delta_r <= (16 + 8 + 16) / 48 = 83%.
+  ``ey`` can reach only the middle 8 bins (a 9th only at exactly ``+pi/2``), so
+  delta_r <= (16 + 8 + 16) / 48 = 83% in practice (85% at most).
 - **delta_q**: each of the 22 joints is binned into 16 equal bins over its limits
   (values outside are clamped into the end bins); the 22 occupancies are averaged.
 

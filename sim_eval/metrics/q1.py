@@ -16,7 +16,7 @@ Per grasp (all choices below are the protocol's, written down so a number can be
 5. Q1 = the smallest distance from the origin to a facet of the wrenches' convex hull
    (scipy / qhull), capped at 1. Q1 = 0 when the hull is degenerate (qhull fails,
    e.g. fewer than 7 affinely independent wrenches), when the origin is not strictly
-   inside, or when the grasp penetrates the object by ``>= 5 mm``.
+   inside, or when the grasp's Pen (object points inside the hand) is ``>= 5 mm``.
 
 Arrays: ``B`` grasps, ``L`` links.
 """
@@ -55,12 +55,14 @@ def grasp_contacts(hand, obj, grasps, *, threshold: float = CONTACT_THRESHOLD, c
             scale = g.scale[:, None].to(obj.dtype)
             pq = p.to(obj.dtype)
             # Exact distances only where they can change the answer. ``ub = -lower bound``
-            # caps each point's signed distance. Round 1 evaluates, per link, the point
-            # with the highest cap; round 2 every point whose cap still beats its link's
-            # best exact value. Points past the threshold can never make a link valid.
+            # caps the signed distance of points outside the object; inside points all have
+            # ``ub = 0``, the largest possible cap, so round 1 evaluates every one of them.
+            # Round 1 evaluates, per link, the points with the highest cap; round 2 every
+            # point whose cap still beats its link's best exact value. Points past the
+            # threshold can never make a link valid.
             b, N = pq.shape[:2]
             link = hand.surface_link.to(pq.device).expand(b, N)
-            ub = -obj.distance_lower_bound(pq, scale)  # (b, N) >= the true signed distance
+            ub = -obj.distance_lower_bound(pq, scale)  # (b, N): >= sd outside, 0 inside
             ub = torch.where(ub > -threshold, ub, -torch.inf)
             sd = torch.full_like(ub, -torch.inf)
             known = torch.zeros_like(ub, dtype=torch.bool)
