@@ -19,7 +19,7 @@ Initialisation: points are drawn on the object's convex hull inflated by
 (:data:`GRASP_CENTRE_PALM`, read off DexGraspNet's validated grasps: the object centre
 sits about 7 cm in front of and 13 cm up from the palm frame) on the normal line, with
 a random roll about the normal and ``jitter`` radians of tilt; joints are a truncated
-normal around :data:`RELAXED_JOINTS`.
+normal around ``lower + RELAXED_FRACTION * (upper - lower)``.
 """
 from __future__ import annotations
 
@@ -34,12 +34,11 @@ from dgtr.grasp import GraspBatch
 from dgtr.hand.joints import joint_limits
 from dgtr.synthesis.energy import WEIGHTS, HandPose, grasp_energy
 
-__all__ = ["SynthesisConfig", "initialize_grasps", "synthesize", "GRASP_CENTRE_PALM", "RELAXED_JOINTS"]
+__all__ = ["SynthesisConfig", "initialize_grasps", "synthesize", "GRASP_CENTRE_PALM", "RELAXED_FRACTION"]
 
 GRASP_CENTRE_PALM = (0.01, -0.04, 0.10)  # m, palm frame: where the object should be
 # a relaxed, slightly closed hand: fraction of each joint's range from its lower limit
 RELAXED_FRACTION = 0.25
-RELAXED_JOINTS = None  # computed from the limits in initialize_grasps
 
 
 @dataclasses.dataclass(frozen=True)

@@ -175,10 +175,7 @@ class PreparedGrasps:
 
 
 def _valid_mask(grasps: GraspBatch) -> torch.Tensor:
-    B = len(grasps)
-    ok = torch.ones(B, dtype=torch.bool)
-    for x in (grasps.translation, grasps.rotation, grasps.joints, grasps.scale):
-        ok &= torch.isfinite(x.reshape(B, -1)).all(dim=1).cpu()
+    ok = grasps.finite_mask().cpu()
     R = torch.nan_to_num(grasps.rotation.double().cpu())
     ortho = (R.transpose(1, 2) @ R - torch.eye(3, dtype=R.dtype)).abs().amax(dim=(1, 2))
     ok &= (ortho < 1e-3) & (torch.linalg.det(R) > 0) & (torch.nan_to_num(grasps.scale.cpu()) > 0)
@@ -245,7 +242,7 @@ def prepare_grasps(obj, grasps: GraspBatch, *, protocol: Protocol, hand: HandMod
         todo = torch.as_tensor(np.flatnonzero(reason == ""))  # gated grasps need no targets
         for s in range(0, len(todo), chunk):
             idx = todo[s:s + chunk]
-            part = GraspBatch(safe.translation[idx], safe.rotation[idx], safe.joints[idx], safe.scale[idx])
+            part = safe[idx]
             target[idx] = squeeze_targets(hand_sq, obj, part, threshold=protocol.squeeze_threshold,
                                           distance=protocol.squeeze_distance, step=protocol.squeeze_step, clamp=limited)
     else:

@@ -55,7 +55,7 @@ def _subset(g: GraspBatch, n: int | None) -> GraspBatch:
     if n is None or n >= len(g):
         return g
     idx = torch.as_tensor(np.unique(np.linspace(0, len(g) - 1, n).round().astype(int)))
-    return GraspBatch(g.translation[idx], g.rotation[idx], g.joints[idx], g.scale[idx])
+    return g[idx]
 
 
 def run_protocol(ds: DexGraspNetDataset, name: str, overrides: dict, *, workers: int,
