@@ -80,3 +80,28 @@ def test_hand_pose_packing_round_trip(box):
     assert torch.allclose(back.rotation, g.rotation) and torch.allclose(back.joints, g.joints)
     with pytest.raises(ValueError, match=r"x: expected shape \(B, 31\)"):
         HandPose(torch.zeros(2, 30), torch.ones(2))
+
+
+def test_pruned_penetration_energy_is_exact(hand64, box):
+    from dgtr.synthesis.energy import _penetration_energy
+
+    g = initialize_grasps(box, 6, 0.1, config=SynthesisConfig(), generator=torch.Generator().manual_seed(3))
+    t = g.translation.clone()
+    t[:3] *= 0.3  # pull three hands into the box
+    x = HandPose.pack(type(g)(t, g.rotation, g.joints, g.scale)).requires_grad_(True)
+    pts, _ = box.surface_points(256)
+    scaled = pts[None] * 0.1
+
+    def full(x):
+        T = hand64.link_poses(HandPose(x, g.scale).grasps())
+        return hand64.signed_distance(T, scaled.expand(6, -1, -1)).clamp_min(0).sum(-1)
+
+    def pruned(x):
+        T = hand64.link_poses(HandPose(x, g.scale).grasps())
+        return _penetration_energy(hand64, T, scaled.expand(6, -1, -1))
+
+    a, b = full(x), pruned(x)
+    assert torch.allclose(a, b) and (a[:3] > 0).any()
+    ga, = torch.autograd.grad(a.sum(), x)
+    gb, = torch.autograd.grad(b.sum(), x)
+    assert torch.allclose(ga, gb)

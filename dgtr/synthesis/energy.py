@@ -55,6 +55,23 @@ def force_closure_energy(x: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
     return (wrench ** 2).sum(-1)
 
 
+def _penetration_energy(hand, T: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+    """``sum_p relu(sd_hand(p))`` for ``pts (B, P, 3)``, exact value and gradient.
+
+    Only points inside the hand contribute, so a gradient-free pass finds them and the
+    differentiable pass runs on the ``K`` deepest points per hand (``K`` = the most
+    inside any hand, padded with points whose ``relu`` is 0).
+    """
+    with torch.no_grad():
+        sd_all = hand.signed_distance(T.detach(), pts.detach())  # (B, P)
+    k = int((sd_all > 0).sum(-1).max())
+    if k == 0:
+        return pts.new_zeros(pts.shape[0]) + 0 * T.sum()  # keeps the graph connected
+    idx = sd_all.topk(k, dim=1).indices  # (B, k)
+    sel = pts.gather(1, idx[..., None].expand(-1, -1, 3))
+    return hand.signed_distance(T, sel).clamp_min(0).sum(-1)
+
+
 def grasp_energy(hand, obj, grasps: GraspBatch, contact_idx: torch.Tensor, object_points: torch.Tensor,
                  *, weights: dict[str, float] | None = None) -> dict[str, torch.Tensor]:
     """All energy terms of ``B`` hands.
@@ -80,7 +97,7 @@ def grasp_energy(hand, obj, grasps: GraspBatch, contact_idx: torch.Tensor, objec
     terms = {
         "E_fc": force_closure_energy(x, n),
         "E_dis": sd.abs().sum(-1),
-        "E_pen": hand.signed_distance(T, pts).clamp_min(0).sum(-1),
+        "E_pen": _penetration_energy(hand, T, pts),
         "E_spen": hand.self_penetration_energy(T),
         "E_joints": hand.joint_limit_energy(grasps.joints),
     }

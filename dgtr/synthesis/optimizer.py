@@ -73,7 +73,7 @@ def initialize_grasps(obj, n: int, scale: float, *, config: SynthesisConfig, gen
     """``n`` initial hands around ``obj`` at ``scale`` (see module doc)."""
     hull = obj.mesh.convex_hull
     faces = torch.multinomial(torch.tensor(hull.area_faces), n, replacement=True, generator=generator)
-    tri = torch.as_tensor(hull.triangles, dtype=dtype)[faces]  # (n, 3, 3)
+    tri = torch.tensor(hull.triangles, dtype=dtype)[faces]  # (n, 3, 3)
     uv = torch.rand(n, 2, generator=generator, dtype=dtype)
     flip = uv.sum(1, keepdim=True) > 1
     uv = torch.where(flip, 1 - uv, uv)
