@@ -67,8 +67,7 @@ class HoldScene:
         object_dof_adr: first dof address of the free joint (lin 3, ang 3).
         hand_geoms: (G_h,) ids of the hand's collision geoms. object_geoms: (G_o,).
         protocol: the protocol the scene was built for.
-        compile_count: how many times a model was compiled for this scene (always 1;
-            the tests pin it to prove grasps never recompile).
+        is_object_geom: (ngeom,) bool, derived once (the hold loop reads it every check).
     """
 
     model: mujoco.MjModel
@@ -82,14 +81,11 @@ class HoldScene:
     hand_geoms: np.ndarray
     object_geoms: np.ndarray
     protocol: Protocol
-    compile_count: int = 1
+    is_object_geom: np.ndarray = dataclasses.field(init=False, repr=False)
 
-    @property
-    def is_object_geom(self) -> np.ndarray:
-        """``(ngeom,)`` bool."""
-        m = np.zeros(self.model.ngeom, bool)
-        m[self.object_geoms] = True
-        return m
+    def __post_init__(self) -> None:
+        self.is_object_geom = np.zeros(self.model.ngeom, bool)
+        self.is_object_geom[self.object_geoms] = True
 
 
 def adjacent_link_pairs(spec: mujoco.MjSpec) -> list[tuple[str, str]]:
