@@ -13,32 +13,43 @@ __all__ = ["main", "build_parser"]
 
 
 def _add_inspect(p: argparse.ArgumentParser) -> None:
-    p.add_argument("path", type=Path, help="a DexGraspNet-layout folder (root/dataset/*.npy, root/meshdata/)")
+    p.add_argument("path", help="a DexGraspNet-layout folder (root/dataset/*.npy, root/meshdata/), or mini "
+                                "(the bundled benchmark)")
+    p.add_argument("--split", default=None,
+                   help="only this split's objects (train or test for mini; needs a manifest.json with splits)")
     p.add_argument("--grasps", action="store_true",
                    help="also measure, per object, the median over its grasps of the maximum penetration "
                         "of object surface points into the hand (mm) and of the number of hand links "
                         "within 2 mm of the object")
     p.add_argument("--csv", action="store_true",
-                   help="print the per-object table as CSV: object,n_grasps,pen_mm_median,contact_links_median")
+                   help="print the per-object table as CSV: object,n_grasps,scales (with --grasps also "
+                        "pen_mm_median,contact_links_median)")
     p.add_argument("--points", type=int, default=4096, help="object surface points for --grasps (default 4096)")
 
 
 def _run_inspect(args: argparse.Namespace) -> int:
+    from bench.run import open_dataset
     from dgtr.data.inspect import inspect_dataset
 
+    ds = open_dataset(args.path, split=args.split)
     progress = None
     if not args.csv and sys.stderr.isatty():
         from tqdm import tqdm
 
         progress = lambda xs: tqdm(xs, desc="objects", unit="obj", file=sys.stderr)  # noqa: E731
-    reports = inspect_dataset(args.path, grasps=args.grasps or args.csv, n_points=args.points, progress=progress)
+    reports = inspect_dataset(ds, grasps=args.grasps, n_points=args.points, progress=progress)
     if args.csv:
         w = csv.writer(sys.stdout, lineterminator="\n")
-        w.writerow(["object", "n_grasps", "pen_mm_median", "contact_links_median"])
+        head = ["object", "n_grasps", "scales"] + (["pen_mm_median", "contact_links_median"] if args.grasps else [])
+        w.writerow(head)
         for r in reports:
-            w.writerow([r.code, r.n_grasps, _fmt(r.pen_mm_median, 3), _fmt(r.contact_links_median, 1)])
+            row = [r.code, r.n_grasps, " ".join(f"{s:g}" for s in r.scales)]
+            if args.grasps:
+                row += [_fmt(r.pen_mm_median, 3), _fmt(r.contact_links_median, 1)]
+            w.writerow(row)
         return 0
-    print(f"{args.path}: {len(reports)} objects, {sum(r.n_grasps for r in reports)} grasps")
+    where = f"{ds.root}" + (f" [{ds.split}]" if ds.split else "")
+    print(f"{where}: {len(reports)} objects, {sum(r.n_grasps for r in reports)} grasps")
     head = f"{'object':<48} {'grasps':>6}  scales"
     if args.grasps:
         head += "  pen_mm_median  contact_links_median"
@@ -92,6 +103,103 @@ def _run_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_synth_options(p: argparse.ArgumentParser, *, defaults) -> None:
+    s = defaults
+    p.add_argument("--work", type=Path, default=None,
+                   help="folder for per-object results (resumable: rerun the same command to continue; "
+                        "default: OUT/../<name>-work)")
+    p.add_argument("--workers", type=int, default=1, help="processes, one object each (default 1)")
+    p.add_argument("--hands", type=int, default=s.hands_per_round, help=f"hands per round (default {s.hands_per_round})")
+    p.add_argument("--rounds", type=int, default=s.max_rounds, help=f"most rounds per object (default {s.max_rounds})")
+    p.add_argument("--target", type=int, default=s.target,
+                   help=f"stop an object once this many grasps held in all six directions (default {s.target})")
+    p.add_argument("--steps", type=int, default=s.synthesis.n_steps, help=f"optimiser steps (default {s.synthesis.n_steps})")
+    p.add_argument("--seed", type=int, default=s.seed)
+
+
+def _settings(args, base):
+    import dataclasses
+
+    for name in ("workers", "hands", "rounds", "target", "steps"):
+        if getattr(args, name) < 1:
+            raise ValueError(f"--{name}: expected a positive integer, got {getattr(args, name)}")
+    return dataclasses.replace(base, synthesis=dataclasses.replace(base.synthesis, n_steps=args.steps),
+                               hands_per_round=args.hands, max_rounds=args.rounds, target=args.target,
+                               seed=args.seed)
+
+
+def _report(manifest: dict, out: Path) -> None:
+    n_syn = sum(o["n_synthesized"] for o in manifest["objects"]) + sum(o.get("n_synthesized", 0)
+                                                                        for o in manifest["skipped"])
+    n_val = sum(o["n_validated"] for o in manifest["objects"])
+    print(f"wrote {out}: {len(manifest['objects'])} objects, {n_val} validated grasps of {n_syn} synthesised")
+    for o in manifest["skipped"]:
+        print(f"  skipped {o['code']}: {o['reason']}")
+
+
+def _add_synth(p: argparse.ArgumentParser) -> None:
+    from dgtr.synthesis.pipeline import BuildSettings
+
+    p.add_argument("sources", nargs="+",
+                   help="mesh files (OBJ/STL/PLY), folders of them, or procedural:<kind>:<seed>")
+    p.add_argument("--scale", type=float, default=0.1, help="DexGraspNet object scale (default 0.1)")
+    p.add_argument("--out", type=Path, required=True, help="dataset folder to write (DexGraspNet layout)")
+    _add_synth_options(p, defaults=BuildSettings())
+
+
+def _run_synth(args: argparse.Namespace) -> int:
+    import re
+
+    from dgtr.data.build import build_dataset
+    from dgtr.synthesis.pipeline import BuildSettings, ObjectJob
+
+    settings = _settings(args, BuildSettings())
+    sources: list[str] = []
+    for s in args.sources:
+        path = Path(s)
+        if path.is_dir():
+            found = sorted(f for f in path.iterdir() if f.suffix.lower() in (".obj", ".stl", ".ply"))
+            if not found:
+                raise FileNotFoundError(f"{path}: no .obj/.stl/.ply files")
+            sources += [f"file:{f}" for f in found]
+        elif s.startswith("procedural:"):
+            sources.append(s)
+        elif path.is_file():
+            sources.append(f"file:{path}")
+        else:
+            raise FileNotFoundError(f"{s}: no such mesh file or folder (or procedural:<kind>:<seed>)")
+    jobs = []
+    for src in sources:
+        stem = Path(src.partition(":")[2]).stem if src.startswith("file:") else src.replace(":", "-").replace("procedural-", "proc-")
+        jobs.append(ObjectJob(re.sub(r"[^A-Za-z0-9_-]", "_", stem), src, args.scale))
+    work = args.work or args.out.parent / f"{args.out.name}-work"
+    manifest = build_dataset(jobs, args.out, work=work, settings=settings, workers=args.workers,
+                             progress=sys.stderr.isatty())
+    _report(manifest, args.out)
+    return 0
+
+
+def _add_build_mini(p: argparse.ArgumentParser) -> None:
+    from dgtr.data.mini import MINI_ROOT, MINI_SETTINGS
+
+    p.add_argument("--out", type=Path, default=MINI_ROOT, help=f"where to write (default {MINI_ROOT})")
+    _add_synth_options(p, defaults=MINI_SETTINGS)
+    p.add_argument("--max-objects", type=int, default=None, help="only the first N objects of the list (a trial run)")
+
+
+def _run_build_mini(args: argparse.Namespace) -> int:
+    from dgtr.data.build import build_dataset
+    from dgtr.data.mini import MINI_SETTINGS, mini_jobs
+
+    settings = _settings(args, MINI_SETTINGS)
+    jobs = mini_jobs()[: args.max_objects]
+    work = args.work or Path("runs") / "mini-work"
+    manifest = build_dataset(jobs, args.out, work=work, settings=settings, workers=args.workers,
+                             progress=sys.stderr.isatty(), extra=dict(name="dgtr-bench mini benchmark"))
+    _report(manifest, args.out)
+    return 0
+
+
 def _fmt(x, nd: int) -> str:
     return "" if x is None else f"{x:.{nd}f}"
 
@@ -99,6 +207,9 @@ def _fmt(x, nd: int) -> str:
 COMMANDS = {
     "inspect": ("show what a dataset folder holds: objects, grasps, scales, problems", _add_inspect, _run_inspect),
     "run": ("evaluate methods on a dataset: MuJoCo six-direction test, Q1, Pen, diversity", _add_run, _run_run),
+    "synth": ("synthesise grasps for meshes (DexGraspNet energy + optimiser), keep those that pass the "
+              "six-direction test; writes a DexGraspNet-layout dataset", _add_synth, _run_synth),
+    "build-mini": ("rebuild the bundled mini benchmark (80 objects; resumable)", _add_build_mini, _run_build_mini),
 }
 
 

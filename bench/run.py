@@ -37,19 +37,25 @@ SUMMARY_COLUMNS = ["method", "protocol", "n_objects", "n_grasps", "q1", "pen_cm"
 DIRECTIONS = ["+x", "-x", "+y", "-y", "+z", "-z"]
 
 
-def open_dataset(spec: str):
-    """``dexgraspnet:PATH`` or a plain ``PATH`` -> :class:`DexGraspNetDataset`."""
+def open_dataset(spec: str, split: str | None = None):
+    """``mini`` / ``mini:SPLIT`` (the bundled benchmark; default split ``test``),
+    ``dexgraspnet:PATH`` or a plain ``PATH`` -> :class:`DexGraspNetDataset`.
+    ``split`` overrides a split named in ``spec``."""
     from dgtr.data.dexgraspnet import DexGraspNetDataset
 
     kind, _, rest = spec.partition(":")
+    if kind == "mini":
+        from dgtr.data.mini import mini_available, mini_root
+
+        if not mini_available():
+            raise FileNotFoundError(f"--dataset mini: the bundled benchmark is missing from {mini_root()} "
+                                    "(rebuild it with `bench build-mini`)")
+        return DexGraspNetDataset(mini_root(), split=split or rest or "test")
     if rest and kind == "dexgraspnet":
-        return DexGraspNetDataset(rest)
-    if spec == "mini":
-        raise ValueError("--dataset mini: the bundled mini benchmark is not built yet (the [data] issue "
-                         "adds it); use --dataset dexgraspnet:PATH")
+        return DexGraspNetDataset(rest, split=split)
     if rest and len(kind) > 1:
-        raise ValueError(f"--dataset {spec!r}: unknown kind {kind!r}; expected dexgraspnet:PATH or mini")
-    return DexGraspNetDataset(spec)
+        raise ValueError(f"--dataset {spec!r}: unknown kind {kind!r}; expected mini[:SPLIT] or dexgraspnet:PATH")
+    return DexGraspNetDataset(spec, split=split)
 
 
 def _finite(grasps) -> np.ndarray:

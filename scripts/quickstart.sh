@@ -1,17 +1,16 @@
 #!/usr/bin/env bash
-# Set up (idempotent) and run the main job: score a dataset's own grasps ("gt") with the
-# MuJoCo six-direction test, Q1, Pen and diversity. Until the bundled mini benchmark
-# lands ([data] issue) the dataset is the real DexGraspNet sample in ../shared when
-# present, else a small generated fixture (hands posed 3 cm off primitive shapes: it
-# shows the pipeline, and that hovering hands do not hold).
+# Set up (idempotent) and run the main job on the bundled mini benchmark's test split:
+# list its objects, then score its ground-truth grasps ("gt") with the MuJoCo
+# six-direction test, Q1, Pen and diversity (8 grasps per object). Give a DexGraspNet-
+# layout folder as $1 to run on that instead (e.g. ../shared/dexgraspnet_sample).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 . .venv/bin/activate
-DATA=${1:-../shared/dexgraspnet_sample}
-if [ ! -d "$DATA/dataset" ]; then
-  DATA=runs/fixture
-  python -m dgtr.data.fixture "$DATA"
+if [ $# -ge 1 ]; then
+  bench inspect "$1" --grasps
+  bench run --dataset "dexgraspnet:$1" --methods gt --grasps-per-object 8 --out runs/quickstart
+else
+  bench inspect mini --split test
+  bench run --dataset mini:test --methods gt --grasps-per-object 8 --out runs/quickstart
 fi
-bench inspect "$DATA" --grasps
-bench run --dataset "dexgraspnet:$DATA" --methods gt --grasps-per-object 8 --out runs/quickstart

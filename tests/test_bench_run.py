@@ -38,9 +38,15 @@ def test_hands_in_the_air_do_not_hold(run_dir):
     assert all(g["reason"] for g in grasps)
 
 
-def test_bad_arguments(tmp_path, capsys):
+def test_bad_arguments(tmp_path, capsys, monkeypatch):
+    import dgtr.data.mini
+
+    monkeypatch.setattr(dgtr.data.mini, "MINI_ROOT", tmp_path / "nowhere")
     assert main(["run", "--dataset", "mini", "--methods", "gt", "--out", str(tmp_path)]) == 1
-    assert "not built yet" in capsys.readouterr().err
+    assert "bench build-mini" in capsys.readouterr().err
+    monkeypatch.undo()
+    assert main(["run", "--dataset", "nope:x", "--methods", "gt", "--out", str(tmp_path)]) == 1
+    assert "unknown kind 'nope'" in capsys.readouterr().err
     root = make_fixture(tmp_path / "fx", grasps_per_object=1)
     assert main(["run", "--dataset", f"dexgraspnet:{root}", "--methods", "gtt", "--out", str(tmp_path)]) == 1
     assert "Did you mean gt" in capsys.readouterr().err

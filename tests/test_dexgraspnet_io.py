@@ -128,10 +128,13 @@ def test_bench_inspect(fixture_root, capsys):
     assert "2 objects, 11 grasps" in out and "box_b" in out and "0.06,0.08,0.1,0.12,0.15" in out
     assert main(["inspect", str(fixture_root), "--csv"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert lines[0] == "object,n_grasps,pen_mm_median,contact_links_median"
+    assert lines[0] == "object,n_grasps,scales" and lines[1].startswith("box_a,5,") and len(lines) == 3
+    assert main(["inspect", str(fixture_root), "--grasps", "--csv"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines[0] == "object,n_grasps,scales,pen_mm_median,contact_links_median"
     assert lines[1].startswith("box_a,5,") and len(lines) == 3
     # random hands around a box: numbers are computed, not blank
-    assert all(float(x) >= 0 for x in lines[1].split(",")[2:])
+    assert all(float(x) >= 0 for x in lines[1].split(",")[3:])
 
 
 def test_bench_inspect_reports_problems(fixture_root, capsys):

@@ -137,6 +137,11 @@ def test_surface_points_area_proportional_and_deterministic():
     sd = a.signed_distance(T, a.surface_points(T), per_link=True)[0]
     own = sd[torch.arange(1024), a.surface_link]
     assert own.abs().max() < 1e-8
+    # a per-hand subset equals the same rows of the full set
+    T2 = a.link_poses(_grasp(2))
+    idx = torch.tensor([[5, 0, 1023], [7, 7, 300]])
+    full = a.surface_points(T2)
+    assert torch.equal(a.surface_points(T2, idx), torch.stack([full[0, idx[0]], full[1, idx[1]]]))
 
 
 def test_contact_candidates(hand64):

@@ -186,3 +186,22 @@ def test_repair_fixes_duplicates_and_winding():
     m.faces[0] = m.faces[0][::-1]  # one flipped face
     fixed = repair_mesh(m)
     assert fixed.is_watertight and fixed.volume == pytest.approx(1.0)
+
+
+def test_piece_depth_exact_per_piece_and_lower_bound_of_union():
+    pieces = _l_pieces()
+    obj = ObjectModel(pieces, dtype=torch.float64)
+    p = torch.as_tensor(np.random.default_rng(5).uniform(-0.35, 0.4, size=(4000, 3))).requires_grad_(True)
+    d = obj.piece_depth(p, 0.5)
+    q = p.detach().numpy() / 0.5
+    ref = np.maximum(*[_box_sd(q, *b.bounds) for b in pieces]).clip(min=0) * 0.5  # deepest box, analytic
+    assert np.abs(d.detach().numpy() - ref).max() < 1e-12 and (ref > 0).mean() > 0.05
+    assert (d.detach() <= obj.signed_distance(p.detach(), 0.5).clamp_min(0) + 1e-12).all()  # <= union depth
+    # by the concave edge: 0.05 deep in either box, 0.05 * sqrt(2) in the union (the bound is loose)
+    e = torch.tensor([[-0.05, 0.0, 0.15]], dtype=torch.float64)
+    assert obj.piece_depth(e).item() == pytest.approx(0.05)
+    assert obj.signed_distance(e).item() == pytest.approx(0.05 * 2 ** 0.5)
+    (g,) = torch.autograd.grad(d.sum(), p)
+    inside = ref > 1e-6
+    assert torch.allclose(g[torch.as_tensor(inside)].norm(dim=1), torch.ones(int(inside.sum()), dtype=torch.float64))
+    assert (g[torch.as_tensor(~inside & (ref == 0))] == 0).all()

@@ -6,7 +6,7 @@ import trimesh
 
 from dgtr.objects.mesh import normalize_dexgraspnet
 from dgtr.objects.model import ObjectModel
-from dgtr.synthesis.energy import WEIGHTS, HandPose, force_closure_energy, grasp_energy
+from dgtr.synthesis.energy import DEXGRASPNET_WEIGHTS, WEIGHTS, HandPose, force_closure_energy, grasp_energy
 from dgtr.synthesis.optimizer import GRASP_CENTRE_PALM, SynthesisConfig, initialize_grasps, synthesize
 
 
@@ -105,3 +105,25 @@ def test_pruned_penetration_energy_is_exact(hand64, box):
     ga, = torch.autograd.grad(a.sum(), x)
     gb, = torch.autograd.grad(b.sum(), x)
     assert torch.allclose(ga, gb)
+
+
+def test_hand_in_object_energy_is_exact_sum_of_piece_depths(hand64, box):
+    from dgtr.synthesis.energy import _hand_in_object_energy
+
+    g = initialize_grasps(box, 6, 0.1, config=SynthesisConfig(), generator=torch.Generator().manual_seed(3))
+    x = HandPose.pack(g)
+    x[:, :3] += (g.rotation @ torch.tensor([0.0, -0.03, 0.0], dtype=torch.float64))  # palm pushed into the box
+    x.requires_grad_(True)
+    gg = HandPose(x, g.scale).grasps()
+    T = hand64.link_poses(gg)
+    e = _hand_in_object_energy(hand64, box, T, gg.scale)
+    dense = box.piece_depth(hand64.surface_points(T), gg.scale[:, None]).sum(-1)  # every point, differentiable
+    assert (dense > 0).sum() >= 3 and torch.allclose(e, dense)
+    (ga,) = torch.autograd.grad(e.sum(), x, retain_graph=True)
+    (gb,) = torch.autograd.grad(dense.sum(), x)
+    assert torch.allclose(ga, gb)
+    terms = grasp_energy(hand64, box, gg, torch.zeros(6, 4, dtype=torch.long), box.surface_points(64)[0])
+    assert torch.allclose(terms["E_hpen"], dense)
+    dex = grasp_energy(hand64, box, gg, torch.zeros(6, 4, dtype=torch.long), box.surface_points(64)[0],
+                       weights=DEXGRASPNET_WEIGHTS)
+    assert (dex["E_hpen"] == 0).all() and torch.allclose(dex["total"], terms["total"] - 100 * dense)

@@ -31,9 +31,14 @@ class DatasetError(ValueError):
 
 @dataclasses.dataclass
 class DexGraspNetDataset:
-    """A DexGraspNet-layout folder. ``codes`` are the objects that have a grasp file."""
+    """A DexGraspNet-layout folder. ``codes`` are the objects that have a grasp file.
+
+    ``split``: keep only the objects that ``root/manifest.json`` lists under
+    ``splits[split]`` (datasets built by :mod:`dgtr.data.build`, e.g. the mini benchmark).
+    """
 
     root: Path
+    split: str | None = None
 
     def __post_init__(self) -> None:
         self.root = Path(self.root)
@@ -42,10 +47,33 @@ class DexGraspNetDataset:
         if not (self.root / "dataset").is_dir():
             raise DatasetError(f"{self.root}: missing 'dataset/' (expected root/dataset/<code>.npy and "
                                "root/meshdata/<code>/coacd/decomposed.obj)")
+        self._split_codes = None
+        if self.split is not None:
+            splits = self.manifest().get("splits")
+            if not splits:
+                raise DatasetError(f"{self.root}: --split needs a manifest.json with 'splits' (this folder has none)")
+            if self.split not in splits:
+                raise DatasetError(f"{self.root}: unknown split {self.split!r}; it has {sorted(splits)}")
+            self._split_codes = set(splits[self.split])
+
+    def manifest(self) -> dict:
+        """``root/manifest.json`` (``{}`` when absent)."""
+        import json
+
+        path = self.root / "manifest.json"
+        if not path.is_file():
+            return {}
+        try:
+            return json.loads(path.read_text())
+        except ValueError as e:
+            raise DatasetError(f"{path}: not valid JSON ({e})") from None
 
     @property
     def codes(self) -> list[str]:
-        return sorted(p.stem for p in (self.root / "dataset").glob("*.npy"))
+        codes = sorted(p.stem for p in (self.root / "dataset").glob("*.npy"))
+        if self._split_codes is not None:
+            codes = [c for c in codes if c in self._split_codes]
+        return codes
 
     def grasp_path(self, code: str) -> Path:
         return self.root / "dataset" / f"{code}.npy"

@@ -56,8 +56,9 @@ def penetration_and_contacts(hand, grasps: GraspBatch, object_points: torch.Tens
 
 
 def inspect_dataset(path, *, grasps: bool = False, n_points: int = 4096, progress=None) -> list[ObjectReport]:
-    """One :class:`ObjectReport` per object in a DexGraspNet-layout folder."""
-    ds = DexGraspNetDataset(path)
+    """One :class:`ObjectReport` per object in a DexGraspNet-layout folder (a path or a
+    :class:`DexGraspNetDataset`)."""
+    ds = path if isinstance(path, DexGraspNetDataset) else DexGraspNetDataset(path)
     hand = None
     reports = []
     codes = ds.codes

@@ -209,9 +209,16 @@ class HandModel:
         T = T_obj_link[:, link]  # (B, N, 4, 4)
         return (T[..., :3, :3] @ p_link[..., None]).squeeze(-1) + T[..., :3, 3]
 
-    def surface_points(self, T_obj_link: torch.Tensor) -> torch.Tensor:
-        """``(B, N, 3)`` surface points (``N = n_surface_points``); link of each: :attr:`surface_link`."""
-        return self._transform(T_obj_link, self._t["surface_p_link"], self.surface_link)
+    def surface_points(self, T_obj_link: torch.Tensor, index: torch.Tensor | None = None) -> torch.Tensor:
+        """``(B, N, 3)`` surface points (``N = n_surface_points``); link of each: :attr:`surface_link`.
+
+        ``index (B, k)`` long: only those points of each hand, ``(B, k, 3)``.
+        """
+        if index is None:
+            return self._transform(T_obj_link, self._t["surface_p_link"], self.surface_link)
+        p = self._t["surface_p_link"][index]  # (B, k, 3)
+        T = T_obj_link[torch.arange(len(index), device=index.device)[:, None], self.surface_link[index]]
+        return (T[..., :3, :3] @ p[..., None]).squeeze(-1) + T[..., :3, 3]
 
     def contact_candidates(self, T_obj_link: torch.Tensor) -> torch.Tensor:
         """``(B, 140, 3)``; link of each: :attr:`candidate_link`."""

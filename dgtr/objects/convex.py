@@ -53,7 +53,9 @@ def coacd_pieces(mesh: trimesh.Trimesh, *, name: str = "mesh", use_cache: bool =
     unknown = set(params) - set(COACD_DEFAULTS)
     if unknown:
         raise TypeError(f"coacd_pieces: unknown parameters {sorted(unknown)}; known: {sorted(COACD_DEFAULTS)}")
-    mesh = repair_mesh(mesh, name=name)
+    # coacd's preprocess_mode="auto" remeshes a non-manifold input itself: an open mesh
+    # (common among real assets) is passed on rather than refused here
+    mesh = repair_mesh(mesh, name=name, require_watertight=False)
     h = hashlib.sha256()
     h.update(np.ascontiguousarray(mesh.vertices, dtype=np.float64).tobytes())
     h.update(np.ascontiguousarray(mesh.faces, dtype=np.int64).tobytes())

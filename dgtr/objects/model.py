@@ -183,6 +183,8 @@ class ObjectModel:
         self.name = name
         self.pieces = pieces
         self.mesh = union_of_pieces(pieces)
+        #: largest vertex radius of the normalised object (DexGraspNet: 1 / 1.03)
+        self.radius = float(np.linalg.norm(self.mesh.vertices, axis=1).max())
         tri = self.mesh.triangles  # (T, 3, 3) the union's boundary
         self._n_union = len(tri)
         groups = _clusters(tri, _LEAF)
@@ -214,7 +216,9 @@ class ObjectModel:
         self._np = dict(triangles=all_tri, face_normals=all_normals, cluster_tri=ctri, cluster_centre=centre,
                         cluster_half=half, cluster_index=padded, piece_tri=all_tri[piece_index],
                         piece_index=piece_index, piece_centre=pcentre, piece_half=phalf,
-                        piece_of=np.asarray(piece_of), planes=pl)
+                        piece_of=np.asarray(piece_of), planes=pl,
+                        piece_box_lo=np.stack([p.bounds[0] for p in pieces]),
+                        piece_box_hi=np.stack([p.bounds[1] for p in pieces]))
         self._surface_cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self.device, self.dtype = torch.device("cpu"), dtype
         self.to(device=device, dtype=dtype)
@@ -264,6 +268,32 @@ class ObjectModel:
         q = (p / s).reshape(-1, 3)
         out = [self._plane_values(c).amax(-1).amin(-1).clamp_min(0) for c in q.split(_CHUNK)]
         return torch.cat(out).reshape(p.shape[:-1]) * s[..., 0]
+
+    def piece_depth(self, points: torch.Tensor, scale: float | torch.Tensor = 1.0) -> torch.Tensor:
+        """``points (..., 3)`` -> ``(...)`` depth inside the deepest single piece (0 outside
+        every piece), metres at ``scale``; differentiable w.r.t. ``points``.
+
+        Inside a convex piece, the distance to its boundary is the smallest distance to
+        its face planes, so this is exact per piece and a lower bound on the depth into
+        the union (equal to it where the pieces do not overlap near the point). Only
+        (point, piece) pairs whose piece's bounding box holds the point are evaluated,
+        so the cost grows with the points near the object, not with the piece count.
+        """
+        p = self._prepare(points)
+        s = _as_col(scale, p)
+        q = (p / s).reshape(-1, 3)
+        t = self._t
+        with torch.no_grad():
+            lo, hi = t["piece_box_lo"], t["piece_box_hi"]  # (K, 3)
+            qd = q.detach()
+            pair = torch.nonzero(((qd[:, None] >= lo) & (qd[:, None] <= hi)).all(-1))  # (M, 2)
+        depth = q.new_zeros(len(q))
+        if len(pair):
+            pl = t["planes"][pair[:, 1]]  # (M, F, 4)
+            v = (pl[..., :3] @ q[pair[:, 0], :, None]).squeeze(-1) + pl[..., 3]  # (M, F)
+            d = (-v.amax(-1)).clamp_min(0)
+            depth = depth.scatter_reduce(0, pair[:, 0], d, reduce="amax", include_self=True)
+        return depth.reshape(p.shape[:-1]) * s[..., 0]
 
     def closest(self, points: torch.Tensor, scale: float | torch.Tensor = 1.0
                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

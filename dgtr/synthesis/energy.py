@@ -1,6 +1,6 @@
 """DexGraspNet's grasp energy, batched over hands.
 
-    E = E_fc + 100 E_dis + 100 E_pen + 10 E_spen + 1 E_joints        (:data:`WEIGHTS`)
+    E = E_fc + 100 E_dis + 100 E_pen + 10 E_spen + 1 E_joints  [+ 100 E_hpen]
 
 with ``n_contact = 4`` contact points per hand chosen among the hand's 140 contact
 candidates (indices ``contact_idx (B, 4)``):
@@ -12,6 +12,12 @@ candidates (indices ``contact_idx (B, 4)``):
 - ``E_dis = sum_i |sd_obj(x_i)|``: contacts on the surface.
 - ``E_pen = sum_p relu(sd_hand(p))`` over object surface points ``p``: the object
   inside the hand (metres, summed).
+- ``E_hpen = sum_q depth_obj(q)`` over the hand's 1,024 surface points ``q``: the hand
+  inside the object, depth into the deepest convex piece
+  (:meth:`ObjectModel.piece_depth`). **Not in DexGraspNet**: its ``E_pen`` samples the
+  object only (2,000 points there, :attr:`SynthesisConfig.n_object_points` here), and a
+  fingertip slips between sparse samples; this dense, cheap term (one GEMM) stops it.
+  :data:`DEXGRASPNET_WEIGHTS` sets its weight to 0; :data:`WEIGHTS` (our default) to 100.
 - ``E_spen``: the hand's self-penetration (:meth:`HandModel.self_penetration_energy`).
 - ``E_joints``: joint-limit violation (:meth:`HandModel.joint_limit_energy`).
 
@@ -25,9 +31,11 @@ import torch
 from dgtr.geometry.rotations import rot6d_to_matrix
 from dgtr.grasp import GraspBatch
 
-__all__ = ["WEIGHTS", "HandPose", "grasp_energy", "force_closure_energy"]
+__all__ = ["WEIGHTS", "DEXGRASPNET_WEIGHTS", "HandPose", "grasp_energy", "force_closure_energy"]
 
-WEIGHTS = {"E_fc": 1.0, "E_dis": 100.0, "E_pen": 100.0, "E_spen": 10.0, "E_joints": 1.0}
+DEXGRASPNET_WEIGHTS = {"E_fc": 1.0, "E_dis": 100.0, "E_pen": 100.0, "E_hpen": 0.0, "E_spen": 10.0,
+                       "E_joints": 1.0}
+WEIGHTS = {**DEXGRASPNET_WEIGHTS, "E_hpen": 100.0}
 
 
 class HandPose:
@@ -72,6 +80,29 @@ def _penetration_energy(hand, T: torch.Tensor, pts: torch.Tensor) -> torch.Tenso
     return hand.signed_distance(T, sel).clamp_min(0).sum(-1)
 
 
+def _hand_in_object_energy(hand, obj, T: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """``sum_q depth_obj(q)`` over the hand's surface points, exact value and gradient.
+
+    A gradient-free pass measures every point (only those within the object's bounding
+    sphere are tested against its planes); the differentiable pass runs on the ``k``
+    deepest points per hand, as in :func:`_penetration_energy`.
+    """
+    B = T.shape[0]
+    with torch.no_grad():
+        q = hand.surface_points(T.detach()).to(obj.dtype)  # (B, N, 3)
+        s = scale.to(q)[:, None].expand(q.shape[:2])
+        near = q.norm(dim=-1) < obj.radius * s
+        depth = q.new_zeros(q.shape[:2])
+        if near.any():
+            depth[near] = obj.piece_depth(q[near], s[near])
+    k = int((depth > 0).sum(-1).max())
+    if k == 0:
+        return T.new_zeros(B) + 0 * T.sum()
+    idx = depth.topk(k, dim=1).indices  # (B, k)
+    pts = hand.surface_points(T, idx)
+    return obj.piece_depth(pts.to(obj.dtype), scale[:, None].to(obj.dtype)).to(T.dtype).sum(-1)
+
+
 def grasp_energy(hand, obj, grasps: GraspBatch, contact_idx: torch.Tensor, object_points: torch.Tensor,
                  *, weights: dict[str, float] | None = None) -> dict[str, torch.Tensor]:
     """All energy terms of ``B`` hands.
@@ -82,7 +113,8 @@ def grasp_energy(hand, obj, grasps: GraspBatch, contact_idx: torch.Tensor, objec
         contact_idx: ``(B, C)`` long, indices into the 140 contact candidates.
         object_points: ``(P, 3)`` normalised object surface points (scaled per grasp here).
     Returns:
-        ``{"E_fc", "E_dis", "E_pen", "E_spen", "E_joints", "total"}``, each ``(B,)``.
+        ``{"E_fc", "E_dis", "E_pen", "E_hpen", "E_spen", "E_joints", "total"}``, each
+        ``(B,)`` (``E_hpen`` is not computed, and reads 0, when its weight is 0).
     """
     weights = WEIGHTS if weights is None else weights
     unknown = set(weights) - set(WEIGHTS)
@@ -98,6 +130,8 @@ def grasp_energy(hand, obj, grasps: GraspBatch, contact_idx: torch.Tensor, objec
         "E_fc": force_closure_energy(x, n),
         "E_dis": sd.abs().sum(-1),
         "E_pen": _penetration_energy(hand, T, pts),
+        "E_hpen": (_hand_in_object_energy(hand, obj, T, grasps.scale) if weights["E_hpen"]
+                   else x.new_zeros(len(x))),
         "E_spen": hand.self_penetration_energy(T),
         "E_joints": hand.joint_limit_energy(grasps.joints),
     }

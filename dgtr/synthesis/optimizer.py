@@ -11,8 +11,13 @@ Per step ``k`` (all hands at once):
    ``T_k = temperature * 0.95 ** (k // 30)``; rejected hands keep their pose, contacts
    and energy.
 
-DexGraspNet's constants: step 0.005, temperature 18, 6,000 steps. The CPU defaults
-here differ only in the number of steps (see :class:`SynthesisConfig`).
+DexGraspNet's constants: step 0.005, temperature 18, 6,000 steps, decays every 50 and
+30 steps. The CPU defaults run 600 steps with the decays every 10 and 6 steps: the
+first half of DexGraspNet's schedule, compressed 5x. Measured on a cylinder at scale
+0.1, 32 hands, 512 object points (``float32``, one core): DexGraspNet's intervals over
+600 steps leave the final step at 0.54 x 0.005 and the median energy at 12.7; the
+compressed schedule ends at 5.3 (4.2 with ``E_hpen``). The validated share goes from
+6% to 6% without ``E_hpen`` (penetration) and to 50% with it.
 
 Initialisation: points are drawn on the object's convex hull inflated by
 ``init_margin``; the palm faces the hull's inward normal there, its grasp centre
@@ -48,14 +53,14 @@ class SynthesisConfig:
     n_steps: int = 600
     step_size: float = 0.005
     step_decay: float = 0.95
-    step_decay_every: int = 50
+    step_decay_every: int = 10  # DexGraspNet: 50 (over 6,000 steps)
     temperature: float = 18.0
     temperature_decay: float = 0.95
-    temperature_decay_every: int = 30
+    temperature_decay_every: int = 6  # DexGraspNet: 30
     mu: float = 0.98
     switch_probability: float = 0.5
     n_contacts: int = 4
-    n_object_points: int = 512
+    n_object_points: int = 1024
     init_margin: float = 0.02  # m, hull inflation at scale
     init_distance: tuple[float, float] = (0.0, 0.02)  # m, extra distance beyond the inflated hull
     jitter: float = 0.1  # rad
@@ -78,7 +83,7 @@ def initialize_grasps(obj, n: int, scale: float, *, config: SynthesisConfig, gen
     flip = uv.sum(1, keepdim=True) > 1
     uv = torch.where(flip, 1 - uv, uv)
     p = tri[:, 0] + uv[:, :1] * (tri[:, 1] - tri[:, 0]) + uv[:, 1:] * (tri[:, 2] - tri[:, 0])
-    normal = torch.as_tensor(hull.face_normals, dtype=dtype)[faces]  # outward (n, 3)
+    normal = torch.tensor(np.array(hull.face_normals), dtype=dtype)[faces]  # outward (n, 3)
     lo_d, hi_d = config.init_distance
     dist = config.init_margin + lo_d + (hi_d - lo_d) * torch.rand(n, 1, generator=generator, dtype=dtype)
     target = p * scale + normal * dist  # where the grasp centre goes, object frame

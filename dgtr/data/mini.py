@@ -1,0 +1,70 @@
+"""The bundled mini benchmark: its object list, build command and location.
+
+Objects (:func:`mini_jobs`), each at one DexGraspNet scale drawn from its code:
+
+- train: 5 procedural objects of each of the 12 kinds (seeds 0-4): 60 objects;
+- test: 14 procedural objects of other seeds (each kind at seed 100; box and mug also
+  at seed 101) and the 6 household meshes of :data:`~dgtr.objects.sources.PYBULLET_MESHES`:
+  20 objects, 6 of them real.
+
+Rebuild (needs ``pip install -e .[real-meshes]`` for the household meshes)::
+
+    bench build-mini --workers 2
+
+writes ``dgtr/data/mini/`` (DexGraspNet layout + ``manifest.json`` +
+``synthesis.csv.gz``, see :mod:`dgtr.data.build`); synthesis is resumable in
+``--work`` (default ``runs/mini-work``).
+"""
+from __future__ import annotations
+
+import hashlib
+from pathlib import Path
+
+from dgtr.objects.procedural import KINDS
+from dgtr.objects.sources import PYBULLET_MESHES
+from dgtr.synthesis.optimizer import SynthesisConfig
+from dgtr.synthesis.pipeline import BuildSettings, ObjectJob
+
+__all__ = ["MINI_ROOT", "DEXGRASPNET_SCALES", "mini_jobs", "MINI_SETTINGS", "mini_available"]
+
+MINI_ROOT = Path(__file__).with_name("mini")
+DEXGRASPNET_SCALES = (0.06, 0.08, 0.10, 0.12, 0.15)
+TRAIN_SEEDS = range(5)
+TEST_SEEDS = {kind: (100,) for kind in KINDS} | {"box": (100, 101), "mug": (100, 101)}
+
+#: the settings the bundled benchmark was built with (see the manifest for the measured
+#: yield); coacd pieces capped at 32 and hulls at 64 vertices, for speed
+MINI_SETTINGS = BuildSettings(synthesis=SynthesisConfig(), hands_per_round=64, max_rounds=2, target=32,
+                              protocol="dexgraspnet", seed=0, coacd=(("max_convex_hull", 32),),
+                              max_hull_vertices=64)
+
+
+def _scale(code: str) -> float:
+    h = int.from_bytes(hashlib.sha256(code.encode()).digest()[:4], "little")
+    return DEXGRASPNET_SCALES[h % len(DEXGRASPNET_SCALES)]
+
+
+def mini_jobs() -> list[ObjectJob]:
+    """The 80 jobs, test split first (so a partial build has a complete test split)."""
+    jobs = []
+    for kind in KINDS:
+        for seed in TEST_SEEDS[kind]:
+            code = f"proc-{kind}-{seed:03d}"
+            jobs.append(ObjectJob(code, f"procedural:{kind}:{seed}", _scale(code), "test"))
+    for rel, (kind, _) in PYBULLET_MESHES.items():
+        code = f"pybullet-{kind}"
+        jobs.append(ObjectJob(code, f"pybullet_data:{rel}", _scale(code), "test"))
+    for kind in KINDS:
+        for seed in TRAIN_SEEDS:
+            code = f"proc-{kind}-{seed:03d}"
+            jobs.append(ObjectJob(code, f"procedural:{kind}:{seed}", _scale(code), "train"))
+    return jobs
+
+
+def mini_available() -> bool:
+    return (mini_root() / "manifest.json").is_file()
+
+
+def mini_root() -> Path:
+    """:data:`MINI_ROOT`, looked up at call time (tests point it elsewhere)."""
+    return MINI_ROOT
