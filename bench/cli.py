@@ -103,11 +103,11 @@ def _run_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_synth_options(p: argparse.ArgumentParser, *, defaults) -> None:
+def _add_synth_options(p: argparse.ArgumentParser, *, defaults, work_help: str) -> None:
     s = defaults
     p.add_argument("--work", type=Path, default=None,
-                   help="folder for per-object results (resumable: rerun the same command to continue; "
-                        "default: OUT/../<name>-work)")
+                   help=f"folder for per-object results (resumable: rerun the same command to continue; "
+                        f"default: {work_help})")
     p.add_argument("--workers", type=int, default=1, help="processes, one object each (default 1)")
     p.add_argument("--hands", type=int, default=s.hands_per_round, help=f"hands per round (default {s.hands_per_round})")
     p.add_argument("--rounds", type=int, default=s.max_rounds, help=f"most rounds per object (default {s.max_rounds})")
@@ -144,7 +144,7 @@ def _add_synth(p: argparse.ArgumentParser) -> None:
                    help="mesh files (OBJ/STL/PLY), folders of them, or procedural:<kind>:<seed>")
     p.add_argument("--scale", type=float, default=0.1, help="DexGraspNet object scale (default 0.1)")
     p.add_argument("--out", type=Path, required=True, help="dataset folder to write (DexGraspNet layout)")
-    _add_synth_options(p, defaults=BuildSettings())
+    _add_synth_options(p, defaults=BuildSettings(), work_help="OUT-work beside OUT")
 
 
 def _run_synth(args: argparse.Namespace) -> int:
@@ -183,20 +183,88 @@ def _add_build_mini(p: argparse.ArgumentParser) -> None:
     from dgtr.data.mini import MINI_ROOT, MINI_SETTINGS
 
     p.add_argument("--out", type=Path, default=MINI_ROOT, help=f"where to write (default {MINI_ROOT})")
-    _add_synth_options(p, defaults=MINI_SETTINGS)
-    p.add_argument("--max-objects", type=int, default=None, help="only the first N objects of the list (a trial run)")
+    _add_synth_options(p, defaults=MINI_SETTINGS, work_help="runs/mini-work under the current folder")
+    p.add_argument("--max-objects", type=int, default=None,
+                   help="only the first N objects of the list (a trial run; needs --out elsewhere)")
 
 
 def _run_build_mini(args: argparse.Namespace) -> int:
     from dgtr.data.build import build_dataset
-    from dgtr.data.mini import MINI_SETTINGS, mini_jobs
+    from dgtr.data.mini import MINI_ROOT, MINI_SETTINGS, mini_jobs
 
     settings = _settings(args, MINI_SETTINGS)
-    jobs = mini_jobs()[: args.max_objects]
+    if args.max_objects is not None and args.max_objects < 1:
+        raise ValueError(f"--max-objects: expected a positive integer, got {args.max_objects}")
+    if args.out.resolve() == MINI_ROOT.resolve() and (args.max_objects is not None or settings != MINI_SETTINGS):
+        raise ValueError("a trial build (--max-objects or settings other than the bundled ones) would overwrite "
+                         f"the bundled benchmark in {MINI_ROOT}: pass --out to write elsewhere")
+    try:
+        jobs = mini_jobs()[: args.max_objects]
+    except ImportError as e:
+        raise ImportError(f"{e} -- the mini benchmark's 6 household test meshes come from pybullet_data") from None
     work = args.work or Path("runs") / "mini-work"
     manifest = build_dataset(jobs, args.out, work=work, settings=settings, workers=args.workers,
                              progress=sys.stderr.isatty(), extra=dict(name="dgtr-bench mini benchmark"))
     _report(manifest, args.out)
+    return 0
+
+
+def _add_perf(p: argparse.ArgumentParser) -> None:
+    p.add_argument("what", choices=["synth", "steps"],
+                   help="synth: where grasp-synthesis time goes; steps: validated yield and throughput "
+                        "against the optimiser's step count (--steps, --objects)")
+    p.add_argument("--steps", default="300,600,1200", help="steps: comma-separated step counts")
+    p.add_argument("--objects", default="procedural:box:7,procedural:mug:7,procedural:torus:7",
+                   help="steps: comma-separated mesh sources")
+    p.add_argument("--csv", type=Path, default=None, help="steps: also write the table here")
+    p.add_argument("--object", default="procedural:mug:0", help="mesh source (default procedural:mug:0)")
+    p.add_argument("--scale", type=float, default=0.1)
+    p.add_argument("--hands", type=int, default=64)
+    p.add_argument("--manifest", type=Path, default=None,
+                   help="also report validated grasps per CPU-second of a built dataset (its manifest.json)")
+
+
+def _run_perf(args: argparse.Namespace) -> int:
+    import json
+
+    import torch
+
+    from dgtr.synthesis.profile import profile_synthesis
+
+    torch.set_num_threads(1)
+    if args.what == "steps":
+        return _run_steps_study(args)
+    r = profile_synthesis(args.object, scale=args.scale, n_hands=args.hands)
+    print(f"{args.object} at scale {args.scale}: {r.pop('pieces')} convex pieces, {r.pop('hands')} hands, "
+          f"one thread")
+    for k, v in r.items():
+        print(f"  {k:<55} {1000 * v:9.1f} ms")
+    if args.manifest:
+        m = json.loads(args.manifest.read_text())
+        objs = m["objects"] + [o for o in m["skipped"] if "n_synthesized" in o]
+        sec = sum(o["seconds_synthesis"] + o["seconds_judge"] for o in objs)
+        val = sum(o.get("n_validated", 0) for o in objs)
+        syn = sum(o["n_synthesized"] for o in objs)
+        print(f"{args.manifest}: {val} validated of {syn} synthesised in {sec:.0f} CPU-s (one thread per "
+              f"object): {val / sec:.3f} validated grasps per CPU-second")
+    return 0
+
+
+def _run_steps_study(args: argparse.Namespace) -> int:
+    from dgtr.synthesis.profile import steps_study
+
+    steps = [int(x) for x in args.steps.split(",")]
+    rows = steps_study([s for s in args.objects.split(",") if s], steps, scale=args.scale, n_hands=args.hands)
+    cols = list(rows[0])
+    print(" | ".join(cols))
+    for r in rows:
+        print(" | ".join(f"{r[c]:.3f}" if isinstance(r[c], float) else str(r[c]) for c in cols))
+    if args.csv:
+        args.csv.parent.mkdir(parents=True, exist_ok=True)
+        with args.csv.open("w", newline="") as f:
+            w = csv.DictWriter(f, cols)
+            w.writeheader()
+            w.writerows(rows)
     return 0
 
 
@@ -209,6 +277,8 @@ COMMANDS = {
     "run": ("evaluate methods on a dataset: MuJoCo six-direction test, Q1, Pen, diversity", _add_run, _run_run),
     "synth": ("synthesise grasps for meshes (DexGraspNet energy + optimiser), keep those that pass the "
               "six-direction test; writes a DexGraspNet-layout dataset", _add_synth, _run_synth),
+    "perf": ("measure where time goes (synth: one optimiser step by energy term, and the judge)",
+             _add_perf, _run_perf),
     "build-mini": ("rebuild the bundled mini benchmark (80 objects; resumable)", _add_build_mini, _run_build_mini),
 }
 

@@ -102,7 +102,8 @@ def run_benchmark(*, dataset: str, methods: list[str], protocol: str = "dexgrasp
         raise ValueError(f"{dataset}: no objects to evaluate")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    manifest = dict(command=sys.argv, dataset=dataset, methods=methods, protocol=proto.to_dict(),
+    manifest = dict(command=sys.argv, dataset=dataset, dataset_root=str(ds.root), split=ds.split,
+                    dataset_manifest_digest=ds.manifest().get("settings_digest"), methods=methods, protocol=proto.to_dict(),
                     grasps_per_object=grasps_per_object, max_objects=max_objects, seed=seed,
                     workers=workers, objects=codes, git_commit=git_commit(), versions=package_versions(),
                     started=time.strftime("%Y-%m-%dT%H:%M:%S%z"))

@@ -10,28 +10,34 @@ import torch
 from bench.cli import main
 from bench.run import open_dataset
 from dgtr.data.dexgraspnet import DexGraspNetDataset
-from dgtr.data.mini import MINI_ROOT, MINI_SETTINGS, mini_jobs
-
-MANIFEST = json.loads((MINI_ROOT / "manifest.json").read_text())
+from dgtr.data.mini import MINI_ROOT, MINI_SETTINGS, mini_specs
 
 
-def test_splits_sizes_and_sources():
-    splits = MANIFEST["splits"]
+
+@pytest.fixture(scope="module")
+def manifest():
+    path = MINI_ROOT / "manifest.json"
+    assert path.is_file(), f"{path} missing: the bundled benchmark is package data (rebuild: bench build-mini)"
+    return json.loads(path.read_text())
+
+
+def test_splits_sizes_and_sources(manifest):
+    splits = manifest["splits"]
     train, test = set(splits["train"]), set(splits["test"])
     assert len(train) >= 60 and len(test) >= 20 and not train & test
-    by_code = {o["code"]: o for o in MANIFEST["objects"]}
+    by_code = {o["code"]: o for o in manifest["objects"]}
     real = [c for c in test if by_code[c]["source"].startswith("pybullet_data:")]
     assert len(real) >= 5
     assert all("zlib" in by_code[c]["license"] for c in real)
     assert all(by_code[c]["n_validated"] >= 32 for c in train)
-    assert MANIFEST["settings_digest"] == MINI_SETTINGS.digest()  # built with the settings in the code
-    assert {o["code"] for o in MANIFEST["objects"]} | {o["code"] for o in MANIFEST["skipped"]} == \
-        {j.code for j in mini_jobs()}
+    assert manifest["settings_digest"] == MINI_SETTINGS.digest()  # built with the settings in the code
+    assert {o["code"] for o in manifest["objects"]} | {o["code"] for o in manifest["skipped"]} == \
+        {code for code, _, _ in mini_specs()}
 
 
-def test_records_match_manifest_and_passed_the_judge():
+def test_records_match_manifest_and_passed_the_judge(manifest):
     ds = DexGraspNetDataset(MINI_ROOT)
-    for o in MANIFEST["objects"]:
+    for o in manifest["objects"]:
         recs = ds.records(o["code"])
         assert len(recs) == o["n_validated"]
         assert all(all(r["held"]) for r in recs)
@@ -39,21 +45,21 @@ def test_records_match_manifest_and_passed_the_judge():
         assert {round(float(r["scale"]), 6) for r in recs} == {o["scale"]}
 
 
-def test_size_budget():
+def test_size_budget(manifest):
     total = sum(p.stat().st_size for p in MINI_ROOT.rglob("*") if p.is_file())
     assert total <= 15 * 2 ** 20
 
 
-def test_bench_inspect_mini_splits(capsys):
+def test_bench_inspect_mini_splits(capsys, manifest):
     assert main(["inspect", "mini", "--split", "test", "--csv"]) == 0
     rows = list(csv.DictReader(io.StringIO(capsys.readouterr().out)))
-    assert {r["object"] for r in rows} == set(MANIFEST["splits"]["test"])
+    assert {r["object"] for r in rows} == set(manifest["splits"]["test"])
     assert all(int(r["n_grasps"]) >= 1 for r in rows)
     assert main(["inspect", "mini", "--split", "nope"]) == 1
     assert "unknown split 'nope'" in capsys.readouterr().err
 
 
-def test_grasps_rejudged_hold(hand64):
+def test_grasps_rejudged_hold(hand64, manifest):
     """A few shipped grasps, re-judged now, still hold (the judge is deterministic here;
     one marginal flip is tolerated across platforms)."""
     from sim_eval.physics.hold_test import six_direction_test
@@ -67,11 +73,11 @@ def test_grasps_rejudged_hold(hand64):
     assert sum(held) >= len(held) - 1
 
 
-def test_torch_dataset_on_mini():
+def test_torch_dataset_on_mini(manifest):
     from dgtr.data.torch_dataset import GraspSetDataset
 
     tds = GraspSetDataset("mini:train", n_points=4096)
-    assert len(tds) == len(MANIFEST["splits"]["train"])
+    assert len(tds) == len(manifest["splits"]["train"])
     item = tds[0]
     assert item["points"].shape == (4096, 3) and item["joints"].shape[1] == 22
     assert len(item["translation"]) >= 32 and np.isfinite(item["points"].numpy()).all()

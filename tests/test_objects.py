@@ -205,3 +205,17 @@ def test_piece_depth_exact_per_piece_and_lower_bound_of_union():
     inside = ref > 1e-6
     assert torch.allclose(g[torch.as_tensor(inside)].norm(dim=1), torch.ones(int(inside.sum()), dtype=torch.float64))
     assert (g[torch.as_tensor(~inside & (ref == 0))] == 0).all()
+
+
+def test_decomposed_pieces_sharing_vertices_stay_apart(tmp_path):
+    """Two pieces sharing a face (as coacd's cuts can) merge into one connected
+    component; the ``o`` groups keep them apart."""
+    lower = trimesh.creation.box(bounds=[[-0.4, -0.2, -0.2], [0.4, 0.2, 0.2]])
+    upper = trimesh.creation.box(bounds=[[-0.4, -0.2, 0.2], [0.4, 0.2, 0.6]])  # shares the face z = 0.2
+    path = write_object(tmp_path, "l", [lower, upper])
+    assert "o convex_1" in path.read_text()
+    pieces = split_decomposed(path)
+    assert len(pieces) == 2
+    assert sum(p.volume for p in pieces) == pytest.approx(lower.volume + upper.volume)
+    # what the groups avoid: connected components of the merged mesh are not the pieces
+    assert len(load_mesh(path, process=True).split(only_watertight=False)) != 2

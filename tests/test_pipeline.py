@@ -78,6 +78,8 @@ def test_bad_objects_are_reported_and_skipped(tmp_path):
     manifest = build_dataset(jobs, out, work=tmp_path / "work", settings=TINY, progress=False, command=["test"])
     skipped = {s["code"]: s["reason"] for s in manifest["skipped"]}
     assert "flat.obj" in skipped["flat"] and "missing.obj: no such mesh file" in skipped["missing"]
+    # the unusable mesh is remembered; the missing file is retried once it appears
+    assert (tmp_path / "work" / "flat.error.txt").is_file() and not (tmp_path / "work" / "missing.error.txt").exists()
     # eight optimiser steps validate nothing: reported with a reason, no files written
     if manifest["objects"]:
         assert manifest["objects"][0]["n_validated"] >= 1
@@ -90,7 +92,7 @@ def test_bad_objects_are_reported_and_skipped(tmp_path):
 def test_unusable_meshes_raise_clear_errors(tmp_path):
     with pytest.raises(ValueError, match=r"procedural:<kind>:<integer seed>"):
         load_source("procedural:box")
-    with pytest.raises(MeshError, match="no such mesh file"):
+    with pytest.raises(FileNotFoundError, match="no such mesh file"):
         load_source(str(tmp_path / "nope.obj"))
     sliver = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]])
     with pytest.raises(MeshError, match="myobj"):
@@ -156,3 +158,49 @@ def test_written_dataset_reads_back_with_splits_and_torch_dataset(tmp_path):
     batch = collate_grasp_sets([tds[0], tds[1]])
     assert batch["translation"].shape == (2, 3, 3) and batch["grasp_mask"].sum(1).tolist() == [3, 1]
     assert torch.equal(batch["rotation"][1, 2], torch.eye(3))
+
+
+def test_same_result_with_two_workers(tmp_path):
+    run_jobs(JOBS, tmp_path / "one", TINY, progress=False)
+    run_jobs(JOBS[::-1], tmp_path / "two", TINY, workers=2, progress=False)  # other order, other processes
+    for job in JOBS:
+        a, b = _arrays(tmp_path / "one", job.code), _arrays(tmp_path / "two", job.code)
+        assert all(np.array_equal(a[k], b[k]) for k in a)
+
+
+def test_changed_source_refuses_reuse_and_errors_are_retried(tmp_path, monkeypatch):
+    mesh = tmp_path / "thing.obj"
+    trimesh.creation.box(extents=[1.0, 0.5, 0.3]).export(mesh)
+    job = ObjectJob("thing", f"file:{mesh}", 0.1)
+    work = tmp_path / "work"
+    real = pipeline.synthesize_object
+
+    def flaky(job, settings, **kw):
+        raise RuntimeError("transient")
+
+    monkeypatch.setattr(pipeline, "synthesize_object", flaky)
+    status = run_jobs([job], work, TINY, progress=False)
+    assert "RuntimeError: transient" in status["thing"] and "retried next run" in status["thing"]
+    monkeypatch.setattr(pipeline, "synthesize_object", real)
+    assert run_jobs([job], work, TINY, progress=False) == {"thing": None}
+    trimesh.creation.box(extents=[1.0, 0.5, 0.4]).export(mesh)  # the user edits the mesh
+    with pytest.raises(SettingsMismatch, match="changed since"):
+        run_jobs([job], work, TINY, progress=False)
+    with pytest.raises(SettingsMismatch, match="at scale 0.1, the job asks for .* at 0.12"):
+        run_jobs([ObjectJob("thing", f"file:{mesh}", 0.12)], work, TINY, progress=False)
+
+
+def test_bench_synth_cli(tmp_path, capsys):
+    from bench.cli import main
+
+    out = tmp_path / "ds"
+    assert main(["synth", "procedural:box:0", "--hands", "2", "--steps", "3", "--rounds", "1", "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert f"wrote {out}: " in text and "of 2 synthesised" in text
+    assert (tmp_path / "ds-work" / "proc-box-0.npz").is_file()
+    assert main(["synth", str(tmp_path / "nope.obj"), "--out", str(out)]) == 1
+    assert "no such mesh file or folder" in capsys.readouterr().err
+    assert main(["synth", "procedural:box:0", "--hands", "0", "--out", str(out)]) == 1
+    assert "--hands: expected a positive integer" in capsys.readouterr().err
+    assert main(["build-mini", "--max-objects", "3"]) == 1
+    assert "would overwrite the bundled benchmark" in capsys.readouterr().err

@@ -26,6 +26,7 @@ import gzip
 import io
 import json
 import os
+import shutil
 import sys
 import time
 from collections import Counter
@@ -54,6 +55,10 @@ def write_dataset(jobs: list[ObjectJob], work: str | Path, out: str | Path, sett
 
     work, out = Path(work), Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    commit = git_commit()  # before any file here changes (out may be inside the repository)
+    stamp = work / "settings.json"
+    work_commit = json.loads(stamp.read_text()).get("git_commit") if stamp.is_file() else None
+    previous = json.loads((out / MANIFEST).read_text()) if (out / MANIFEST).is_file() else {}
     objects, skipped = [], []
     splits: dict[str, list[str]] = {}
     rows = io.StringIO()
@@ -89,10 +94,22 @@ def write_dataset(jobs: list[ObjectJob], work: str | Path, out: str | Path, sett
         records = [dict(energy={k: float(o[k][i]) for k in ENERGY_TERMS},
                         held=[bool(x) for x in o["held"][i]], penetration_m=float(o["penetration_m"][i]),
                         round=int(o["round"][i])) for i in idx]
-        write_object(out, job.code, outcome_pieces(o))
+        pieces = outcome_pieces(o)
+        path = write_object(out, job.code, pieces)
+        from dgtr.objects.convex import split_decomposed
+
+        if len(split_decomposed(path)) != len(pieces):  # the judge must see the solid synthesis saw
+            raise RuntimeError(f"{path}: wrote {len(pieces)} pieces, read back {len(split_decomposed(path))}")
         write_grasps(out, job.code, g, extra=records)
         objects.append(rec)
         splits.setdefault(job.split, []).append(job.code)
+    # objects an earlier build of this folder wrote and this one does not: removed, so the
+    # folder holds exactly what the manifest lists
+    kept = {o["code"] for o in objects}
+    for o in previous.get("objects", []):
+        if o["code"] not in kept:
+            (out / "dataset" / f"{o['code']}.npy").unlink(missing_ok=True)
+            shutil.rmtree(out / "meshdata" / o["code"], ignore_errors=True)
     with gzip.open(out / "synthesis.csv.gz.tmp", "wt", compresslevel=9) as f:
         f.write(rows.getvalue())
     os.replace(out / "synthesis.csv.gz.tmp", out / "synthesis.csv.gz")
@@ -100,7 +117,7 @@ def write_dataset(jobs: list[ObjectJob], work: str | Path, out: str | Path, sett
         format="DexGraspNet layout (dataset/<code>.npy, meshdata/<code>/coacd/decomposed.obj)",
         command=command if command is not None else sys.argv,
         settings=settings.to_dict(), settings_digest=settings.digest(),
-        git_commit=git_commit(), versions=package_versions(), written=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        git_commit=commit, work_started_at_commit=work_commit, versions=package_versions(), written=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         per_grasp_keys=dict(energy="every energy term at the final pose", held="six booleans, +x,-x,+y,-y,+z,-z",
                             penetration_m="deepest penetration at the start pose (judge's gate)",
                             round="synthesis round"),

@@ -133,7 +133,8 @@ def write_object(root: str | Path, code: str, pieces: list[trimesh.Trimesh]) -> 
     path = Path(root) / "meshdata" / code / "coacd" / "decomposed.obj"
     path.parent.mkdir(parents=True, exist_ok=True)
     lines, offset = [], 1
-    for p in pieces:
+    for i, p in enumerate(pieces):
+        lines.append(f"o convex_{i}")  # DexGraspNet's piece groups: read back by split_decomposed
         lines += [f"v {x:.8f} {y:.8f} {z:.8f}" for x, y, z in p.vertices]
         lines += [f"f {a + offset} {b + offset} {c + offset}" for a, b, c in p.faces]
         offset += len(p.vertices)

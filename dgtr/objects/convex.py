@@ -34,12 +34,55 @@ def cache_dir() -> Path:
 
 
 def split_decomposed(path: str | Path) -> list[trimesh.Trimesh]:
-    """A DexGraspNet ``decomposed.obj`` -> its convex pieces (convex hull of each component)."""
+    """A DexGraspNet ``decomposed.obj`` -> its convex pieces (convex hull of each).
+
+    The pieces are the file's ``o`` groups (DexGraspNet writes ``o convex_<i>`` before
+    each); a file without groups is split into connected components after merging
+    vertices. Groups, not components, are the ground truth: two pieces that share
+    vertices along a cut would merge into one component, and its hull would fill the
+    concavity between them.
+    """
+    path = Path(path)
+    groups = _obj_groups(path)
+    if len(groups) > 1:
+        return [_hull(trimesh.Trimesh(v, f, process=True), f"{path} piece {i}") for i, (v, f) in enumerate(groups)]
     mesh = load_mesh(path, process=True)
     parts = mesh.split(only_watertight=False)
     if len(parts) == 0:
         raise MeshError(f"{path}: no connected pieces found")
     return [_hull(p, f"{path} piece {i}") for i, p in enumerate(parts)]
+
+
+def _obj_groups(path: Path) -> list[tuple[np.ndarray, np.ndarray]]:
+    """``(vertices, faces)`` per ``o`` group of an OBJ file (faces re-indexed per group;
+    ``f a/b/c`` and negative indices handled). ``[]`` when the file has no ``o`` line."""
+    if not path.is_file():
+        raise MeshError(f"{path}: no such mesh file")
+    verts, groups, current = [], [], None
+    try:
+        for line in path.read_text(errors="replace").splitlines():
+            if line.startswith("v "):
+                verts.append([float(x) for x in line.split()[1:4]])
+            elif line.startswith("o "):
+                current = []
+                groups.append(current)
+            elif line.startswith("f ") and current is not None:
+                idx = [int(tok.split("/")[0]) for tok in line.split()[1:]]
+                idx = [i - 1 if i > 0 else len(verts) + i for i in idx]
+                current += [[idx[0], idx[k], idx[k + 1]] for k in range(1, len(idx) - 1)]  # fan
+    except ValueError as e:
+        raise MeshError(f"{path}: cannot parse OBJ ({e})") from None
+    v = np.asarray(verts, np.float64).reshape(-1, 3)
+    out = []
+    for faces in groups:
+        if not faces:
+            continue
+        f = np.asarray(faces, np.int64)
+        if f.max() >= len(v) or f.min() < 0:
+            raise MeshError(f"{path}: face index out of range")
+        used, inv = np.unique(f, return_inverse=True)
+        out.append((v[used], inv.reshape(-1, 3)))
+    return out
 
 
 def coacd_pieces(mesh: trimesh.Trimesh, *, name: str = "mesh", use_cache: bool = True,

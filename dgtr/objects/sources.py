@@ -20,7 +20,7 @@ import trimesh
 
 from dgtr.objects.mesh import MeshError, load_mesh, normalize_dexgraspnet, repair_mesh
 
-__all__ = ["PYBULLET_MESHES", "PYBULLET_LICENSE", "load_source", "convex_pieces", "source_license", "source_kind"]
+__all__ = ["PYBULLET_MESHES", "PYBULLET_LICENSE", "load_source", "source_digest", "convex_pieces", "source_license", "source_kind"]
 
 PYBULLET_LICENSE = ("zlib (pybullet 3.2.7 wheel, pybullet_data; 'The files in this repository are licensed "
                     "under the zlib license' -- pybullet-3.2.7.dist-info/LICENSE.txt)")
@@ -58,6 +58,20 @@ def source_kind(source: str) -> str:
     return "file"
 
 
+def source_digest(source: str) -> str:
+    """What identifies the mesh behind ``source``: the string itself for procedural
+    objects, the file's sha256 otherwise (an edited file is a different object)."""
+    import hashlib
+
+    kind, _, rest = source.partition(":")
+    if kind == "procedural":
+        return source
+    path = _pybullet_path(rest) if kind == "pybullet_data" else Path(rest if kind == "file" else source)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no such mesh file")
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:32]
+
+
 def source_license(source: str) -> str:
     kind, _, rest = source.partition(":")
     if kind == "procedural":
@@ -84,6 +98,8 @@ def load_source(source: str) -> trimesh.Trimesh:
         path = _pybullet_path(rest)
     else:
         path = Path(rest if kind == "file" else source)
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such mesh file")
     mesh = repair_mesh(load_mesh(path), name=str(path), require_watertight=False)
     mesh, _, _ = normalize_dexgraspnet(mesh)
     return mesh

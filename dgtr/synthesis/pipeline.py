@@ -13,14 +13,18 @@ Per object (an :class:`ObjectJob`: code, mesh source, scale, split):
    penetration, the round's median energy curve, timings, the convex pieces) to
    ``work/<code>.npz``, atomically.
 
-Resumable: :func:`run_jobs` skips objects whose ``.npz`` exists, so a killed run
-continues with the object it was on (an object in flight restarts from its beginning).
+Resumable: :func:`run_jobs` skips objects whose ``.npz`` exists (after checking it
+holds the same source, file content and scale; other synthesis settings are refused
+for the whole folder), so a killed run continues with the object it was on (an
+object in flight restarts from its beginning).
 Deterministic: round ``r`` of object ``code`` draws from a generator seeded by
 ``sha256(seed, code, scale, r)``, and workers run torch on one thread, so a resumed
 run gives the same arrays as an uninterrupted one, in any order and any worker count.
 
-A mesh that cannot be loaded or decomposed is recorded as ``work/<code>.error.txt``
-(message kept for the manifest) and skipped; an object for which nothing validates
+A mesh that cannot be used (:class:`~dgtr.objects.mesh.MeshError`) is recorded as
+``work/<code>.error.txt`` (message kept for the manifest) and skipped on later runs
+(``retry_errors=True`` retries it); a missing file or package, or any other error, is
+reported and skipped but retried next run; an object for which nothing validates
 is kept in the work folder (its statistics count) and left out of the dataset.
 """
 from __future__ import annotations
@@ -143,6 +147,7 @@ def synthesize_object(job: ObjectJob, settings: BuildSettings, *, hand=None, pie
     out = {k: np.concatenate([rd[k] for rd in rounds]) for k in rounds[0]}
     out["seconds_synthesis"], out["seconds_judge"] = np.array(t_syn), np.array(t_judge)
     out["n_pieces"] = np.array(len(pieces))
+    out["job_source"] = np.array(job.source)
     for i, p in enumerate(pieces):
         out[f"piece_vertices_{i}"] = np.asarray(p.vertices, np.float64)
         out[f"piece_faces_{i}"] = np.asarray(p.faces, np.int64)
@@ -171,18 +176,48 @@ def _work_one(args) -> tuple[str, str | None, float]:
     """Worker: one job -> ``work/<code>.npz`` or ``work/<code>.error.txt``. Returns
     ``(code, error message or None, seconds)``."""
     job, settings, work = args
+    import traceback
+
     from dgtr.objects.mesh import MeshError
+    from dgtr.objects.sources import source_digest
 
     torch.set_num_threads(1)
     t0 = time.perf_counter()
     try:
+        digest = source_digest(job.source)
         out = synthesize_object(job, settings)
-    except (MeshError, FileNotFoundError, ImportError, ValueError) as e:
+        out["source_digest"] = np.array(digest)
+    except MeshError as e:  # the object's own fault: remembered, not retried
         msg = f"{type(e).__name__}: {e}"
         (work / f"{job.code}.error.txt").write_text(msg + "\n")
         return job.code, msg, time.perf_counter() - t0
+    except (FileNotFoundError, ImportError, ValueError) as e:  # fixable here (a missing file or package): retried
+        return job.code, f"{type(e).__name__}: {e}", time.perf_counter() - t0
+    except Exception as e:  # anything else: reported with its origin, retried next run; the build goes on
+        where = traceback.extract_tb(e.__traceback__)[-1]
+        return (job.code, f"{type(e).__name__}: {e} (at {Path(where.filename).name}:{where.lineno}; retried next run)",
+                time.perf_counter() - t0)
     _save_atomic(work / f"{job.code}.npz", out)
     return job.code, None, time.perf_counter() - t0
+
+
+def _check_done(path: Path, job: ObjectJob) -> None:
+    """A finished outcome may be reused only for the same source, mesh and scale."""
+    from dgtr.objects.sources import source_digest
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            scale = float(z["scale"][0]) if len(z["scale"]) else job.scale
+            source = str(z["job_source"]) if "job_source" in z.files else job.source
+            digest = str(z["source_digest"]) if "source_digest" in z.files else None
+    except Exception as e:
+        raise SettingsMismatch(f"{path}: unreadable ({type(e).__name__}: {e}); delete it to redo {job.code}") from None
+    if abs(scale - job.scale) > 1e-6 or source != job.source:
+        raise SettingsMismatch(f"{path}: holds {job.code} as {source} at scale {scale:g}, the job asks for "
+                               f"{job.source} at {job.scale:g}; use another work folder or delete that file")
+    if digest is not None and digest != source_digest(job.source):
+        raise SettingsMismatch(f"{path}: {job.source} changed since {job.code} was synthesised; "
+                               "use another work folder or delete that file")
 
 
 def run_jobs(jobs: Iterable[ObjectJob], work: str | Path, settings: BuildSettings, *, workers: int = 1,
@@ -207,12 +242,17 @@ def run_jobs(jobs: Iterable[ObjectJob], work: str | Path, settings: BuildSetting
             raise SettingsMismatch(f"{work}: made with other synthesis settings (digest {theirs.get('digest')} "
                                    f"!= {mine['digest']}); use another work folder")
     else:
-        stamp.write_text(json.dumps(mine, indent=2))
+        from sim_eval.provenance import git_commit
+
+        stamp.write_text(json.dumps(dict(mine, git_commit=git_commit(), started=time.strftime("%Y-%m-%dT%H:%M:%S%z")),
+                                    indent=2))
     status: dict[str, str | None] = {}
     todo = []
     for j in jobs:
         err = work / f"{j.code}.error.txt"
-        if (work / f"{j.code}.npz").is_file():
+        done = work / f"{j.code}.npz"
+        if done.is_file():
+            _check_done(done, j)
             status[j.code] = None
         elif err.is_file() and not retry_errors:
             status[j.code] = err.read_text().strip()

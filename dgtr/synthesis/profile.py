@@ -1,0 +1,127 @@
+"""Where synthesis time goes: ``bench perf synth``.
+
+Times, on one object and ``B`` hands, each part of one optimiser step separately
+(forward and backward of that part alone, median over repeats; every energy term is
+reported beyond the forward kinematics it needs), then a whole
+:func:`~dgtr.synthesis.optimizer.synthesize` run per step (which evaluates the energy
+once per step and adds the optimiser's own work), then the judge per grasp.
+"""
+from __future__ import annotations
+
+import statistics
+import time
+
+import torch
+
+from dgtr.synthesis.energy import HandPose, _hand_in_object_energy, _penetration_energy, force_closure_energy
+from dgtr.synthesis.optimizer import SynthesisConfig, initialize_grasps, synthesize
+
+__all__ = ["profile_synthesis"]
+
+
+def _time(fn, repeats: int) -> float:
+    fn()  # warm-up
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return statistics.median(out)
+
+
+def profile_synthesis(source: str = "procedural:mug:0", *, scale: float = 0.1, n_hands: int = 64,
+                      n_steps: int = 30, repeats: int = 10, max_convex_hull: int = 32) -> dict[str, float]:
+    """Seconds per step of each part (keys ``part: ...``), of a whole step, and of the
+    judge per grasp; plus ``pieces`` and ``hands``."""
+    from dgtr.hand.model import HandModel
+    from dgtr.objects.model import ObjectModel
+    from dgtr.objects.sources import convex_pieces, load_source
+    from sim_eval.physics.hold_test import six_direction_test
+
+    pieces = convex_pieces(load_source(source), name=source, max_convex_hull=max_convex_hull)
+    obj = ObjectModel(pieces, dtype=torch.float32)
+    hand = HandModel(dtype=torch.float32)
+    cfg = SynthesisConfig(n_steps=n_steps)
+    gen = torch.Generator().manual_seed(0)
+    init = initialize_grasps(obj, n_hands, scale, config=cfg, generator=gen, dtype=torch.float32)
+    # a mid-optimisation state: some steps in, hands touching the object
+    grasps, _, _ = synthesize(hand, obj, init, config=SynthesisConfig(n_steps=100), generator=gen)
+    x0 = HandPose.pack(grasps).detach()
+    s = grasps.scale
+    contact = torch.randint(140, (n_hands, 4), generator=gen)
+    pts, _ = obj.surface_points(cfg.n_object_points, oversample=4)
+    P = pts[None] * s[:, None, None]
+
+    def part(f):
+        def run():
+            x = x0.clone().requires_grad_(True)
+            T = hand.link_poses(HandPose(x, s).grasps())
+            f(x, T).sum().backward()
+        return run
+
+    def contacts(x, T):
+        c = hand.contact_candidates(T).gather(1, contact[..., None].expand(-1, -1, 3))
+        sd, _, n = obj.closest(c, s[:, None])
+        return force_closure_energy(c, n) + 100 * sd.abs().sum(-1)
+
+    parts = {
+        "forward kinematics": lambda x, T: T.sum(),
+        "E_fc + E_dis (object nearest point of 4 contacts)": contacts,
+        "E_pen (object points inside the hand)": lambda x, T: _penetration_energy(hand, T, P),
+        "E_hpen (hand points inside the object)": lambda x, T: _hand_in_object_energy(hand, obj, T, s),
+        "E_spen (self-penetration)": lambda x, T: hand.self_penetration_energy(T),
+    }
+    raw = {k: _time(part(f), repeats) for k, f in parts.items()}
+    fk = raw.pop("forward kinematics")
+    out = {"part: forward kinematics (forward + backward)": fk}
+    out.update({f"part: {k}, beyond FK": max(v - fk, 0.0) for k, v in raw.items()})
+    t0 = time.perf_counter()
+    synthesize(hand, obj, init, config=cfg, generator=torch.Generator().manual_seed(1))
+    out["whole step"] = (time.perf_counter() - t0) / n_steps
+    t0 = time.perf_counter()
+    six_direction_test(obj, grasps.to(dtype=torch.float64), protocol="dexgraspnet")
+    out["judge per grasp"] = (time.perf_counter() - t0) / n_hands
+    out["pieces"], out["hands"] = len(pieces), n_hands
+    return out
+
+
+def steps_study(sources: list[str], steps: list[int], *, scale: float = 0.1, n_hands: int = 32,
+                seed: int = 0, max_convex_hull: int = 32) -> list[dict]:
+    """Validated yield and throughput against the optimiser's step count: for each
+    object and each ``n_steps``, the same initial hands are optimised with the default
+    schedule's decay intervals scaled by ``n_steps / 600`` (the same schedule, more or
+    less finely stepped) and judged. One row per (object, n_steps)."""
+    import dataclasses
+
+    import numpy as np
+
+    from dgtr.hand.model import HandModel
+    from dgtr.objects.model import ObjectModel
+    from dgtr.objects.sources import convex_pieces, load_source
+    from sim_eval.physics.hold_test import six_direction_test
+
+    hand = HandModel(dtype=torch.float32)
+    judge_hand = HandModel(dtype=torch.float64)
+    base = SynthesisConfig()
+    rows = []
+    for src in sources:
+        obj = ObjectModel(convex_pieces(load_source(src), name=src, max_convex_hull=max_convex_hull),
+                          dtype=torch.float32)
+        for n in steps:
+            f = n / base.n_steps
+            cfg = dataclasses.replace(base, n_steps=n, step_decay_every=max(1, round(base.step_decay_every * f)),
+                                      temperature_decay_every=max(1, round(base.temperature_decay_every * f)))
+            gen = torch.Generator().manual_seed(seed)
+            init = initialize_grasps(obj, n_hands, scale, config=cfg, generator=gen, dtype=torch.float32)
+            t0 = time.perf_counter()
+            grasps, terms, curve = synthesize(hand, obj, init, config=cfg, generator=gen)
+            t1 = time.perf_counter()
+            res = six_direction_test(obj, grasps.to(dtype=torch.float64), protocol="dexgraspnet", hand=judge_hand)
+            t2 = time.perf_counter()
+            med = np.median(curve, axis=1)
+            rows.append(dict(object=src, n_steps=n, hands=n_hands, validated=int(res.success_all.sum()),
+                             yield_pct=100 * float(res.success_all.mean()),
+                             energy_start=float(med[0]), energy_mid=float(med[n // 2]), energy_end=float(med[-1]),
+                             seconds_synthesis=t1 - t0, seconds_judge=t2 - t1,
+                             validated_per_cpu_s=float(res.success_all.sum()) / (t2 - t0)))
+    return rows
