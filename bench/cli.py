@@ -240,7 +240,14 @@ def _run_perf(args: argparse.Namespace) -> int:
     for k, v in r.items():
         print(f"  {k:<55} {1000 * v:9.1f} ms")
     if args.manifest:
+        from dgtr.data.build import yield_by_kind
+
         m = json.loads(args.manifest.read_text())
+        rows = yield_by_kind(m)
+        cols = list(rows[0]) if rows else []
+        print(" | ".join(cols))
+        for row in rows:
+            print(" | ".join(str(row[c]) for c in cols))
         objs = m["objects"] + [o for o in m["skipped"] if "n_synthesized" in o]
         sec = sum(o["seconds_synthesis"] + o["seconds_judge"] for o in objs)
         val = sum(o.get("n_validated", 0) for o in objs)

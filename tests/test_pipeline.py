@@ -139,6 +139,11 @@ def test_written_dataset_reads_back_with_splits_and_torch_dataset(tmp_path):
     assert m["splits"] == {"train": ["a"], "test": ["b"]}
     assert [o["n_validated"] for o in m["objects"]] == [3, 1]
     assert m["objects"][0]["failure_reasons"] == {"slipped": 2}
+    from dgtr.data.build import yield_by_kind
+
+    rows = {r["kind"]: r for r in yield_by_kind(m)}
+    assert rows["box"]["synthesized"] == 5 and rows["box"]["validated"] == 3 and rows["box"]["yield_pct"] == 60.0
+    assert rows["sphere"]["validated_per_cpu_s"] == 0.5  # 1 validated in 1 s synthesis + 1 s judge
     ds = DexGraspNetDataset(out, split="train")
     assert ds.codes == ["a"] and DexGraspNetDataset(out).codes == ["a", "b"]
     rec = ds.records("a")

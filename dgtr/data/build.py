@@ -40,7 +40,7 @@ from dgtr.grasp import GraspBatch
 from dgtr.synthesis.pipeline import (ENERGY_TERMS, BuildSettings, ObjectJob, load_outcome, outcome_pieces,
                                      run_jobs)
 
-__all__ = ["build_dataset", "write_dataset", "MANIFEST"]
+__all__ = ["build_dataset", "write_dataset", "yield_by_kind", "MANIFEST"]
 
 MANIFEST = "manifest.json"
 CURVE_EVERY = 50  # manifest: round 0's median total energy every this many steps
@@ -134,3 +134,25 @@ def build_dataset(jobs: list[ObjectJob], out: str | Path, *, work: str | Path, s
     """Synthesise (resumable, in ``work``) and write the dataset to ``out``; returns the manifest."""
     status = run_jobs(jobs, work, settings, workers=workers, progress=progress)
     return write_dataset(jobs, work, out, settings, status, command=command, extra=extra)
+
+
+def yield_by_kind(manifest: dict) -> list[dict]:
+    """Per object kind (and split): objects, synthesised and validated hands, yield %,
+    validated grasps per CPU-second (each object runs on one thread), median energy
+    at the first round's end. Skipped objects with outcomes count too."""
+    rows: dict[tuple[str, str], dict] = {}
+    for o in manifest["objects"] + [s for s in manifest["skipped"] if "n_synthesized" in s]:
+        r = rows.setdefault((o["kind"], o["split"]), dict(kind=o["kind"], split=o["split"], objects=0,
+                                                          synthesized=0, validated=0, cpu_s=0.0, energy=[]))
+        r["objects"] += 1
+        r["synthesized"] += o["n_synthesized"]
+        r["validated"] += o.get("n_validated", 0)
+        r["cpu_s"] += o["seconds_synthesis"] + o["seconds_judge"]
+        r["energy"].append(o["energy_curve"][-1])
+    out = []
+    for r in sorted(rows.values(), key=lambda r: (r["split"], r["kind"])):
+        out.append(dict(kind=r["kind"], split=r["split"], objects=r["objects"], synthesized=r["synthesized"],
+                        validated=r["validated"], yield_pct=round(100 * r["validated"] / max(r["synthesized"], 1), 1),
+                        validated_per_cpu_s=round(r["validated"] / max(r["cpu_s"], 1e-9), 3),
+                        final_energy_median=round(float(np.median(r["energy"])), 2)))
+    return out
