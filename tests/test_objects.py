@@ -135,6 +135,7 @@ def test_decomposed_split_round_trip(tmp_path):
 
 
 def test_coacd_cache_hit(tmp_path, monkeypatch):
+    monkeypatch.setenv("DGTR_CACHE", str(tmp_path / "own-cache"))  # other tests fill the shared one
     a, b = _l_pieces()
     mesh = a.union(b)
     first = coacd_pieces(mesh, name="L")

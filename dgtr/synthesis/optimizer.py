@@ -116,14 +116,18 @@ def synthesize(hand, obj, init: GraspBatch, *, config: SynthesisConfig, generato
     """Optimise ``init`` hands; returns ``(grasps, final energy terms, energy curve (n_steps+1, B))``.
 
     ``callback(step, energy (B,))`` is called every step (progress bars, checkpoints).
+    Runs where ``hand`` lives (CPU or CUDA); random draws come from the CPU ``generator``
+    and are moved there, so a seed gives the same draws on either device.
     """
     if object_points is None:
         object_points, _ = obj.surface_points(config.n_object_points, oversample=4)
     weights = dict(config.weights)
     B = len(init)
-    x = HandPose.pack(init.to(dtype=hand.dtype)).detach()
-    scale = init.scale.to(hand.dtype)
-    contact = torch.randint(140, (B, config.n_contacts), generator=generator)
+    dev = hand.device
+    x = HandPose.pack(init.to(device=dev, dtype=hand.dtype)).detach()
+    scale = init.scale.to(device=dev, dtype=hand.dtype)
+    object_points = object_points.to(device=dev)
+    contact = torch.randint(140, (B, config.n_contacts), generator=generator).to(dev)
 
     def evaluate(x, contact):
         xr = x.detach().requires_grad_(True)
@@ -133,22 +137,22 @@ def synthesize(hand, obj, init: GraspBatch, *, config: SynthesisConfig, generato
 
     terms, grad = evaluate(x, contact)
     v = torch.zeros_like(x)
-    curve = [terms["total"].numpy().copy()]
+    curve = [terms["total"].cpu().numpy().copy()]
     for k in range(config.n_steps):
         s = config.step_size * config.step_decay ** (k // config.step_decay_every)
         T = config.temperature * config.temperature_decay ** (k // config.temperature_decay_every)
         v = config.mu * v + (1 - config.mu) * grad * grad
         x_new = x - s * grad / (torch.sqrt(v) + 1e-6)
-        switch = torch.rand(B, config.n_contacts, generator=generator) < config.switch_probability
-        contact_new = torch.where(switch, torch.randint(140, contact.shape, generator=generator), contact)
+        switch = (torch.rand(B, config.n_contacts, generator=generator) < config.switch_probability).to(dev)
+        contact_new = torch.where(switch, torch.randint(140, contact.shape, generator=generator).to(dev), contact)
         terms_new, grad_new = evaluate(x_new, contact_new)
         accept_p = torch.exp(((terms["total"] - terms_new["total"]) / T).clamp(max=0.0))
-        accept = torch.rand(B, generator=generator, dtype=accept_p.dtype) < accept_p
+        accept = torch.rand(B, generator=generator, dtype=accept_p.dtype).to(dev) < accept_p
         x = torch.where(accept[:, None], x_new, x)
         contact = torch.where(accept[:, None], contact_new, contact)
         grad = torch.where(accept[:, None], grad_new, grad)
         terms = {key: torch.where(accept, terms_new[key], terms[key]) for key in terms}
-        curve.append(terms["total"].numpy().copy())
+        curve.append(terms["total"].cpu().numpy().copy())
         if callback is not None:
             callback(k, terms["total"])
     return HandPose(x, scale).grasps(), terms, np.stack(curve)

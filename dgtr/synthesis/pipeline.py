@@ -17,6 +17,7 @@ Resumable: :func:`run_jobs` skips objects whose ``.npz`` exists (after checking 
 holds the same source, file content and scale; other synthesis settings are refused
 for the whole folder), so a killed run continues with the object it was on (an
 object in flight restarts from its beginning).
+Runs on CUDA when present (synthesis; the judge is MuJoCo on the CPU), else the CPU.
 Deterministic: round ``r`` of object ``code`` draws from a generator seeded by
 ``sha256(seed, code, scale, r)``, and workers run torch on one thread, so a resumed
 run gives the same arrays as an uninterrupted one, in any order and any worker count.
@@ -117,9 +118,11 @@ def synthesize_object(job: ObjectJob, settings: BuildSettings, *, hand=None, pie
     if pieces is None:
         pieces = convex_pieces(load_source(job.source), name=f"{job.code} ({job.source})",
                                max_hull_vertices=settings.max_hull_vertices, **dict(settings.coacd))
-    obj = ObjectModel(pieces, name=job.code, dtype=torch.float32)
-    hand = hand or HandModel(dtype=torch.float32)
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    obj = ObjectModel(pieces, name=job.code, dtype=torch.float32, device=device)
+    hand = hand or HandModel(dtype=torch.float32, device=device)
     judge_hand = HandModel(dtype=torch.float64)
+    judge_obj = obj if device == "cpu" else ObjectModel(pieces, name=job.code, dtype=torch.float32)
     cfg = settings.synthesis
     rounds, t_syn, t_judge = [], 0.0, 0.0
     n_valid = 0
@@ -131,10 +134,11 @@ def synthesize_object(job: ObjectJob, settings: BuildSettings, *, hand=None, pie
         cb = None if callback is None else (lambda k, _e, r=r: callback(r, k))
         grasps, terms, curve = synthesize(hand, obj, init, config=cfg, generator=gen, callback=cb)
         t1 = time.perf_counter()
-        result = six_direction_test(obj, grasps.to(dtype=torch.float64), protocol=settings.protocol,
-                                    hand=judge_hand)
+        result = six_direction_test(judge_obj, grasps.to(device="cpu", dtype=torch.float64),
+                                    protocol=settings.protocol, hand=judge_hand)
         t_syn, t_judge = t_syn + t1 - t0, t_judge + time.perf_counter() - t1
-        g64 = grasps.to(dtype=torch.float64)
+        g64 = grasps.to(device="cpu", dtype=torch.float64)
+        terms = {k: v.cpu() for k, v in terms.items()}
         rounds.append(dict(translation=g64.translation.numpy(), rotation=g64.rotation.numpy(),
                            joints=g64.joints.numpy(), scale=g64.scale.numpy(),
                            **{k: terms[k].double().numpy() for k in ENERGY_TERMS},
