@@ -80,12 +80,11 @@ def test_bad_objects_are_reported_and_skipped(tmp_path):
     assert "flat.obj" in skipped["flat"] and "missing.obj: no such mesh file" in skipped["missing"]
     # the unusable mesh is remembered; the missing file is retried once it appears
     assert (tmp_path / "work" / "flat.error.txt").is_file() and not (tmp_path / "work" / "missing.error.txt").exists()
-    # eight optimiser steps validate nothing: reported with a reason, no files written
-    if manifest["objects"]:
-        assert manifest["objects"][0]["n_validated"] >= 1
-    else:
-        assert skipped["proc-box-000"] == "no synthesised grasp held in all six directions"
-        assert not (out / "dataset").exists()
+    # eight optimiser steps leave the hands off the box (deterministic for this seed):
+    # nothing validates, which is reported with a reason and writes no files
+    assert manifest["objects"] == []
+    assert skipped["proc-box-000"] == "no synthesised grasp held in all six directions"
+    assert not (out / "dataset").exists()
     assert (out / "synthesis.csv.gz").is_file() and json.loads((out / "manifest.json").read_text())["command"] == ["test"]
 
 

@@ -36,6 +36,7 @@ import numpy as np
 import torch
 
 from dgtr.data.dexgraspnet import write_grasps, write_object
+from dgtr.objects.convex import split_decomposed
 from dgtr.grasp import GraspBatch
 from dgtr.synthesis.pipeline import (ENERGY_TERMS, BuildSettings, ObjectJob, load_outcome, outcome_pieces,
                                      run_jobs)
@@ -96,10 +97,9 @@ def write_dataset(jobs: list[ObjectJob], work: str | Path, out: str | Path, sett
                         round=int(o["round"][i])) for i in idx]
         pieces = outcome_pieces(o)
         path = write_object(out, job.code, pieces)
-        from dgtr.objects.convex import split_decomposed
-
-        if len(split_decomposed(path)) != len(pieces):  # the judge must see the solid synthesis saw
-            raise RuntimeError(f"{path}: wrote {len(pieces)} pieces, read back {len(split_decomposed(path))}")
+        n_back = len(split_decomposed(path))
+        if n_back != len(pieces):  # the judge must see the solid synthesis saw
+            raise RuntimeError(f"{path}: wrote {len(pieces)} pieces, read back {n_back}")
         write_grasps(out, job.code, g, extra=records)
         objects.append(rec)
         splits.setdefault(job.split, []).append(job.code)
@@ -117,7 +117,8 @@ def write_dataset(jobs: list[ObjectJob], work: str | Path, out: str | Path, sett
         format="DexGraspNet layout (dataset/<code>.npy, meshdata/<code>/coacd/decomposed.obj)",
         command=command if command is not None else sys.argv,
         settings=settings.to_dict(), settings_digest=settings.digest(),
-        git_commit=commit, work_started_at_commit=work_commit, versions=package_versions(), written=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        git_commit=commit, work_started_at_commit=work_commit, versions=package_versions(),
+        written=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         per_grasp_keys=dict(energy="every energy term at the final pose", held="six booleans, +x,-x,+y,-y,+z,-z",
                             penetration_m="deepest penetration at the start pose (judge's gate)",
                             round="synthesis round"),

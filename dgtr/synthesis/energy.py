@@ -63,31 +63,33 @@ def force_closure_energy(x: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
     return (wrench ** 2).sum(-1)
 
 
-def _penetration_energy(hand, T: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
-    """``sum_p relu(sd_hand(p))`` for ``pts (B, P, 3)``, exact value and gradient.
+def _sum_inside(depth: torch.Tensor, exact, anchor: torch.Tensor) -> torch.Tensor:
+    """Exact, differentiable ``sum relu(depth)`` when only a few points are inside.
 
-    Only points inside the hand contribute, so a gradient-free pass finds them and the
-    differentiable pass runs on the ``K`` deepest points per hand (``K`` = the most
-    inside any hand, padded with points whose ``relu`` is 0).
+    ``depth (B, N)`` comes from a gradient-free pass over every point; ``exact(idx)``
+    recomputes, with gradients, the depth ``(B, k)`` of points ``idx (B, k)`` -- the
+    ``k`` deepest per hand, ``k`` = the most inside any hand (the padding has
+    ``relu = 0``). ``anchor`` keeps the graph connected when nothing is inside.
     """
+    k = int((depth > 0).sum(-1).max())
+    if k == 0:
+        return anchor.new_zeros(depth.shape[0]) + 0 * anchor.sum()
+    return exact(depth.topk(k, dim=1).indices).clamp_min(0).sum(-1)
+
+
+def _penetration_energy(hand, T: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
+    """``sum_p relu(sd_hand(p))`` for ``pts (B, P, 3)``, exact value and gradient
+    (:func:`_sum_inside`)."""
     with torch.no_grad():
         sd_all = hand.signed_distance(T.detach(), pts.detach())  # (B, P)
-    k = int((sd_all > 0).sum(-1).max())
-    if k == 0:
-        return pts.new_zeros(pts.shape[0]) + 0 * T.sum()  # keeps the graph connected
-    idx = sd_all.topk(k, dim=1).indices  # (B, k)
-    sel = pts.gather(1, idx[..., None].expand(-1, -1, 3))
-    return hand.signed_distance(T, sel).clamp_min(0).sum(-1)
+    return _sum_inside(sd_all, lambda idx: hand.signed_distance(T, pts.gather(1, idx[..., None].expand(-1, -1, 3))),
+                       T)
 
 
 def _hand_in_object_energy(hand, obj, T: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
-    """``sum_q depth_obj(q)`` over the hand's surface points, exact value and gradient.
-
-    A gradient-free pass measures every point (only those within the object's bounding
-    sphere are tested against its planes); the differentiable pass runs on the ``k``
-    deepest points per hand, as in :func:`_penetration_energy`.
-    """
-    B = T.shape[0]
+    """``sum_q depth_obj(q)`` over the hand's surface points, exact value and gradient
+    (:func:`_sum_inside`; the gradient-free pass tests against the object's planes only
+    the points within its bounding sphere)."""
     with torch.no_grad():
         q = hand.surface_points(T.detach()).to(obj.dtype)  # (B, N, 3)
         s = scale.to(q)[:, None].expand(q.shape[:2])
@@ -95,12 +97,9 @@ def _hand_in_object_energy(hand, obj, T: torch.Tensor, scale: torch.Tensor) -> t
         depth = q.new_zeros(q.shape[:2])
         if near.any():
             depth[near] = obj.piece_depth(q[near], s[near])
-    k = int((depth > 0).sum(-1).max())
-    if k == 0:
-        return T.new_zeros(B) + 0 * T.sum()
-    idx = depth.topk(k, dim=1).indices  # (B, k)
-    pts = hand.surface_points(T, idx)
-    return obj.piece_depth(pts.to(obj.dtype), scale[:, None].to(obj.dtype)).to(T.dtype).sum(-1)
+    s_obj = scale[:, None].to(obj.dtype)
+    return _sum_inside(depth, lambda idx: obj.piece_depth(hand.surface_points(T, idx).to(obj.dtype), s_obj)
+                       .to(T.dtype), T)
 
 
 def grasp_energy(hand, obj, grasps: GraspBatch, contact_idx: torch.Tensor, object_points: torch.Tensor,

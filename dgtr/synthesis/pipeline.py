@@ -36,7 +36,7 @@ import json
 import os
 import time
 from pathlib import Path
-from typing import Callable, Iterable
+from typing import Iterable
 
 import numpy as np
 import torch
@@ -97,12 +97,10 @@ def job_seed(seed: int, code: str, scale: float, round_: int) -> int:
     return int.from_bytes(h[:8], "little") & ((1 << 63) - 1)
 
 
-def synthesize_object(job: ObjectJob, settings: BuildSettings, *, hand=None, pieces=None,
-                      callback: Callable[[int, int], None] | None = None) -> dict[str, np.ndarray]:
+def synthesize_object(job: ObjectJob, settings: BuildSettings, *, hand=None, pieces=None) -> dict[str, np.ndarray]:
     """Synthesise and validate grasps for one job (module doc, steps 1-2).
 
-    ``callback(round, step)`` is called every optimiser step (progress; raising from it
-    aborts the object). Returns the outcome arrays (``n`` hands in all):
+    Returns the outcome arrays (``n`` hands in all):
     ``translation (n,3)``, ``rotation (n,3,3)``, ``joints (n,22)``, ``scale (n,)``, one
     ``(n,)`` array per :data:`ENERGY_TERMS`, ``held (n,6)``, ``success_all (n,)``,
     ``reason (n,)`` str, ``penetration_m (n,)``, ``round (n,)``, ``curve (rounds,
@@ -113,7 +111,7 @@ def synthesize_object(job: ObjectJob, settings: BuildSettings, *, hand=None, pie
     from dgtr.objects.model import ObjectModel
     from dgtr.objects.sources import convex_pieces, load_source
     from dgtr.synthesis.optimizer import initialize_grasps, synthesize
-    from sim_eval.physics.hold_test import six_direction_test
+    from sim_eval.physics.hold_test import SceneCache, six_direction_test
 
     if pieces is None:
         pieces = convex_pieces(load_source(job.source), name=f"{job.code} ({job.source})",
@@ -123,6 +121,7 @@ def synthesize_object(job: ObjectJob, settings: BuildSettings, *, hand=None, pie
     hand = hand or HandModel(dtype=torch.float32, device=device)
     judge_hand = HandModel(dtype=torch.float64)
     judge_obj = obj if device == "cpu" else ObjectModel(pieces, name=job.code, dtype=torch.float32)
+    scenes = SceneCache()  # the object's MuJoCo scene, compiled once for all rounds
     cfg = settings.synthesis
     rounds, t_syn, t_judge = [], 0.0, 0.0
     n_valid = 0
@@ -131,13 +130,11 @@ def synthesize_object(job: ObjectJob, settings: BuildSettings, *, hand=None, pie
         init = initialize_grasps(obj, settings.hands_per_round, job.scale, config=cfg, generator=gen,
                                  dtype=torch.float32)
         t0 = time.perf_counter()
-        cb = None if callback is None else (lambda k, _e, r=r: callback(r, k))
-        grasps, terms, curve = synthesize(hand, obj, init, config=cfg, generator=gen, callback=cb)
+        grasps, terms, curve = synthesize(hand, obj, init, config=cfg, generator=gen)
         t1 = time.perf_counter()
-        result = six_direction_test(judge_obj, grasps.to(device="cpu", dtype=torch.float64),
-                                    protocol=settings.protocol, hand=judge_hand)
-        t_syn, t_judge = t_syn + t1 - t0, t_judge + time.perf_counter() - t1
         g64 = grasps.to(device="cpu", dtype=torch.float64)
+        result = six_direction_test(judge_obj, g64, protocol=settings.protocol, hand=judge_hand, scenes=scenes)
+        t_syn, t_judge = t_syn + t1 - t0, t_judge + time.perf_counter() - t1
         terms = {k: v.cpu() for k, v in terms.items()}
         rounds.append(dict(translation=g64.translation.numpy(), rotation=g64.rotation.numpy(),
                            joints=g64.joints.numpy(), scale=g64.scale.numpy(),
