@@ -216,6 +216,8 @@ def _add_perf(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", default="300,600,1200", help="steps: comma-separated step counts")
     p.add_argument("--objects", default="procedural:box:7,procedural:mug:7,procedural:torus:7",
                    help="steps: comma-separated mesh sources")
+    p.add_argument("--weights", choices=["default", "dexgraspnet"], default="default",
+                   help="steps: energy weights (dexgraspnet: DexGraspNet's, without E_hpen)")
     p.add_argument("--csv", type=Path, default=None, help="steps: also write the table here")
     p.add_argument("--object", default="procedural:mug:0", help="mesh source (default procedural:mug:0)")
     p.add_argument("--scale", type=float, default=0.1)
@@ -261,7 +263,11 @@ def _run_steps_study(args: argparse.Namespace) -> int:
     from dgtr.synthesis.profile import steps_study
 
     steps = [int(x) for x in args.steps.split(",")]
-    rows = steps_study([s for s in args.objects.split(",") if s], steps, scale=args.scale, n_hands=args.hands)
+    from dgtr.synthesis.energy import DEXGRASPNET_WEIGHTS
+
+    weights = DEXGRASPNET_WEIGHTS if args.weights == "dexgraspnet" else None
+    rows = steps_study([s for s in args.objects.split(",") if s], steps, scale=args.scale, n_hands=args.hands,
+                       weights=weights)
     cols = list(rows[0])
     print(" | ".join(cols))
     for r in rows:

@@ -5,19 +5,17 @@ Per step ``k`` (all hands at once):
 
 1. propose ``x' = x - s_k * g / (sqrt(v) + 1e-6)`` where ``g`` is the energy gradient and
    ``v`` its running mean square (``v <- mu v + (1 - mu) g^2``, ``mu = 0.98``), with
-   ``s_k = step_size * 0.95 ** (k // 50)``; contact indices are resampled, each with
+   ``s_k = step_size * step_decay ** (k // step_decay_every)``; contact indices are resampled, each with
    probability ``switch_probability`` (0.5);
 2. accept each hand's proposal with probability ``min(1, exp((E - E') / T_k))``,
-   ``T_k = temperature * 0.95 ** (k // 30)``; rejected hands keep their pose, contacts
+   ``T_k = temperature * temperature_decay ** (k // temperature_decay_every)``; rejected hands keep their pose, contacts
    and energy.
 
 DexGraspNet's constants: step 0.005, temperature 18, 6,000 steps, decays every 50 and
 30 steps. The CPU defaults run 600 steps with the decays every 10 and 6 steps: the
-first half of DexGraspNet's schedule, compressed 5x. Measured on a cylinder at scale
-0.1, 32 hands, 512 object points (``float32``, one core): DexGraspNet's intervals over
-600 steps leave the final step at 0.54 x 0.005 and the median energy at 12.7; the
-compressed schedule ends at 5.3 (4.2 with ``E_hpen``). The validated share goes from
-6% to 6% without ``E_hpen`` (penetration) and to 50% with it.
+first half of DexGraspNet's schedule, compressed 5x. With DexGraspNet's intervals
+over 600 steps the final step would still be 0.54 x 0.005. Yield and throughput
+against the step count: ``bench perf steps`` (``dgtr/synthesis/README.md``).
 
 Initialisation: points are drawn on the object's convex hull inflated by
 ``init_margin``; the palm faces the hull's inward normal there, its grasp centre

@@ -86,11 +86,12 @@ def profile_synthesis(source: str = "procedural:mug:0", *, scale: float = 0.1, n
 
 
 def steps_study(sources: list[str], steps: list[int], *, scale: float = 0.1, n_hands: int = 32,
-                seed: int = 0, max_convex_hull: int = 32) -> list[dict]:
+                seed: int = 0, max_convex_hull: int = 32, weights: dict[str, float] | None = None) -> list[dict]:
     """Validated yield and throughput against the optimiser's step count: for each
     object and each ``n_steps``, the same initial hands are optimised with the default
     schedule's decay intervals scaled by ``n_steps / 600`` (the same schedule, more or
-    less finely stepped) and judged. One row per (object, n_steps)."""
+    less finely stepped) and judged. One row per (object, n_steps). ``weights``: energy
+    weights other than the default (e.g. ``DEXGRASPNET_WEIGHTS``: no ``E_hpen``)."""
     import dataclasses
 
     import numpy as np
@@ -102,7 +103,7 @@ def steps_study(sources: list[str], steps: list[int], *, scale: float = 0.1, n_h
 
     hand = HandModel(dtype=torch.float32)
     judge_hand = HandModel(dtype=torch.float64)
-    base = SynthesisConfig()
+    base = SynthesisConfig() if weights is None else SynthesisConfig(weights=tuple(weights.items()))
     rows = []
     for src in sources:
         obj = ObjectModel(convex_pieces(load_source(src), name=src, max_convex_hull=max_convex_hull),
@@ -119,7 +120,8 @@ def steps_study(sources: list[str], steps: list[int], *, scale: float = 0.1, n_h
             res = six_direction_test(obj, grasps.to(dtype=torch.float64), protocol="dexgraspnet", hand=judge_hand)
             t2 = time.perf_counter()
             med = np.median(curve, axis=1)
-            rows.append(dict(object=src, n_steps=n, hands=n_hands, validated=int(res.success_all.sum()),
+            rows.append(dict(object=src, n_steps=n, hands=n_hands, E_hpen_weight=dict(cfg.weights)["E_hpen"],
+                             validated=int(res.success_all.sum()), gate_failures=int((res.grasp_reason == "penetration").sum()),
                              yield_pct=100 * float(res.success_all.mean()),
                              energy_start=float(med[0]), energy_mid=float(med[n // 2]), energy_end=float(med[-1]),
                              seconds_synthesis=t1 - t0, seconds_judge=t2 - t1,
