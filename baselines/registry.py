@@ -1,42 +1,50 @@
 """The method registry: every grasp generator (DGTR, baselines, the dataset's own
-grasps) is a :class:`GraspMethod` registered under one or more names.
+grasps, a user's own) is a :class:`~baselines.method.GraspMethod` found by name.
 
-    @register("gt")
-    class GroundTruth(GraspMethod): ...
+Three ways in, looked up in this order:
 
-    method = get_method("gt")
+1. Built in: ``@register("name")`` on the class, or ``register_lazy("name",
+   "module:Class")`` so heavy dependencies load only when the method is used.
+2. Installed packages: an entry point in the group :data:`ENTRY_POINT_GROUP`
+   (``dgtr_bench.methods``), e.g. in the package's ``pyproject.toml``::
 
-Entries may be lazy (``"module:object"`` strings) so heavy dependencies load only when a
-method is used. An unknown name raises with close matches and the full list.
+       [project.entry-points."dgtr_bench.methods"]
+       mymethod = "my_package.grasping:MyMethod"
+
+   A name that collides with a built-in one (with another target) is an error.
+3. Anything importable: the spec ``module:Class`` itself (``--methods my.module:MyMethod``).
+
+An unknown name raises with close matches and the full list.
+
+On the command line a method is ``[LABEL=]SPEC``: ``LABEL`` names its rows in the
+tables and its options, ``--method-arg LABEL.KEY=VALUE`` (default label: the spec, or
+the class name for ``module:Class``); :func:`parse_method_specs` reads both. The same
+method may appear twice under two labels with different options; a label twice is an
+error.
 """
 from __future__ import annotations
 
-import abc
+import ast
 import difflib
 import importlib
+import importlib.metadata as md
+import inspect
+import re
 
-from dgtr.grasp import GraspBatch
+from baselines.method import GraspMethod, MethodError
 
-__all__ = ["GraspMethod", "register", "register_lazy", "get_method", "available_methods"]
+__all__ = ["register", "register_lazy", "get_method_class", "build_method", "available_methods",
+           "parse_method_specs", "MethodSpec", "ENTRY_POINT_GROUP"]
 
-
-class GraspMethod(abc.ABC):
-    """A grasp generator. ``predict`` returns up to ``k`` grasps for one object."""
-
-    name: str = "method"
-
-    @abc.abstractmethod
-    def predict(self, dataset, code: str, *, k: int | None, seed: int) -> GraspBatch:
-        """Grasps for object ``code`` of ``dataset`` (a DexGraspNet-layout dataset),
-        at that object's dataset scales. ``k=None``: the method's natural count."""
-
+ENTRY_POINT_GROUP = "dgtr_bench.methods"
+_LABEL = re.compile(r"^[A-Za-z_][A-Za-z0-9_.\-]*$")
 
 _REGISTRY: dict[str, type[GraspMethod] | str] = {}
 
 
 def _add(name: str, entry) -> None:
     if name in _REGISTRY and _REGISTRY[name] != entry:
-        raise ValueError(f"method name {name!r} is already registered to {_REGISTRY[name]!r}")
+        raise MethodError(f"method name {name!r} is already registered to {_REGISTRY[name]!r}")
     _REGISTRY[name] = entry
 
 
@@ -63,24 +71,145 @@ def register_lazy(name: str, target: str) -> None:
     _add(name, target)
 
 
+def _entry_points() -> dict[str, str]:
+    return {ep.name: ep.value for ep in md.entry_points(group=ENTRY_POINT_GROUP)}
+
+
 def available_methods() -> list[str]:
-    return sorted(_REGISTRY)
+    """Built-in and installed method names."""
+    return sorted(set(_REGISTRY) | set(_entry_points()))
 
 
-def get_method(name: str, **kwargs) -> GraspMethod:
-    """Instantiate the method registered as ``name``."""
-    entry = _REGISTRY.get(name)
+def _import(target: str, what: str) -> type[GraspMethod]:
+    module, _, obj = target.partition(":")
+    try:
+        cls = importlib.import_module(module)
+        for part in obj.split("."):
+            cls = getattr(cls, part)
+    except ModuleNotFoundError as e:
+        raise MethodError(f"{what}: cannot import module {e.name!r} (from {target!r})") from None
+    except AttributeError:
+        raise MethodError(f"{what}: module {module!r} has no {obj!r}") from None
+    if not (isinstance(cls, type) and issubclass(cls, GraspMethod)):
+        raise MethodError(f"{what}: {target} is not a GraspMethod subclass")
+    return cls
+
+
+def get_method_class(spec: str) -> type[GraspMethod]:
+    """The class for a registered name, an entry point's name, or ``module:Class``."""
+    if ":" in spec:
+        return _import(spec, f"method {spec!r}")
+    entry = _REGISTRY.get(spec)
+    eps = _entry_points()
+    if spec in eps:
+        if entry is not None and entry != eps[spec] and not (isinstance(entry, type) and
+                                                             f"{entry.__module__}:{entry.__qualname__}" == eps[spec]):
+            raise MethodError(f"method {spec!r}: the entry point {eps[spec]!r} ({ENTRY_POINT_GROUP}) collides "
+                              f"with the built-in {entry!r}; rename one")
+        entry = entry or eps[spec]
     if entry is None:
-        close = difflib.get_close_matches(name, _REGISTRY, n=3)
+        close = difflib.get_close_matches(spec, available_methods(), n=3)
         hint = f" Did you mean {', '.join(close)}?" if close else ""
-        raise ValueError(f"unknown method {name!r}.{hint} Available: {', '.join(available_methods())}")
+        raise MethodError(f"unknown method {spec!r}.{hint} Available: {', '.join(available_methods())} "
+                          "(or module:Class)")
     if isinstance(entry, str):
-        module, obj = entry.split(":")
-        entry = getattr(importlib.import_module(module), obj)
-        if not (isinstance(entry, type) and issubclass(entry, GraspMethod)):
-            raise TypeError(f"method {name!r}: {module}:{obj} is not a GraspMethod subclass")
-        _REGISTRY[name] = entry
-    return entry(**kwargs)
+        entry = _import(entry, f"method {spec!r}")
+        if spec in _REGISTRY:
+            _REGISTRY[spec] = entry
+    return entry
+
+
+def build_method(spec: str, options: dict | None = None, *, dataset=None) -> GraspMethod:
+    """Instantiate ``spec`` with ``options`` (its constructor's keyword arguments; an
+    unknown option is an error naming the accepted ones). ``dataset`` goes to methods
+    that declare ``needs_dataset``."""
+    cls = get_method_class(spec)
+    options = dict(options or {})
+    params = inspect.signature(cls.__init__).parameters
+    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    accepted = [n for n, p in params.items() if n not in ("self", "dataset")
+                and p.kind in (inspect.Parameter.KEYWORD_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)]
+    unknown = sorted(set(options) - set(accepted)) if not takes_any else []
+    if unknown or "dataset" in options:
+        raise MethodError(f"method {spec!r}: unknown option(s) {', '.join(unknown or ['dataset'])}; "
+                          f"it accepts {', '.join(accepted) or 'none'}")
+    missing = [n for n, p in params.items() if n not in ("self", "dataset") and p.default is p.empty
+               and p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD) and n not in options]
+    if missing:
+        raise MethodError(f"method {spec!r}: missing option(s) {', '.join(missing)} "
+                          f"(give them as --method-arg LABEL.{missing[0]}=VALUE)")
+    kwargs = dict(options)
+    if cls.needs_dataset:
+        if dataset is None:
+            raise MethodError(f"method {spec!r} needs the evaluated dataset")
+        kwargs["dataset"] = dataset
+    try:
+        method = cls(**kwargs)
+    except (TypeError, ValueError, FileNotFoundError) as e:
+        raise MethodError(f"method {spec!r}: {e}") from None
+    method.options = options
+    if ":" in spec or cls.name == GraspMethod.name:
+        method.name = spec
+    return method
+
+
+class MethodSpec(tuple):
+    """``(label, spec, options)`` of one ``--methods`` entry."""
+
+    __slots__ = ()
+
+    def __new__(cls, label: str, spec: str, options: dict):
+        return super().__new__(cls, (label, spec, options))
+
+    label = property(lambda self: self[0])
+    spec = property(lambda self: self[1])
+    options = property(lambda self: self[2])
+
+
+def _literal(value: str):
+    try:
+        return ast.literal_eval(value)
+    except (ValueError, SyntaxError):
+        return value
+
+
+def parse_method_specs(methods: str, method_args: list[str] | None = None) -> list[MethodSpec]:
+    """``"gt,dgtr,mine=my.mod:Cls"`` and ``["dgtr.checkpoint=PATH", "mine.k=3"]`` ->
+    ``MethodSpec`` s in order. Values are Python literals where they parse, strings
+    otherwise. Duplicate labels, malformed entries and options for no listed label raise."""
+    out: list[MethodSpec] = []
+    seen: dict[str, MethodSpec] = {}
+    for raw in methods.split(","):
+        item = raw.strip()
+        if not item:
+            continue
+        label, eq, spec = item.partition("=")
+        if not eq:
+            spec = item
+            label = item.rpartition(":")[2].rpartition(".")[2] if ":" in item else item
+        label, spec = label.strip(), spec.strip()
+        if not spec or not _LABEL.match(label):
+            raise MethodError(f"--methods {item!r}: expected [LABEL=]NAME or [LABEL=]module:Class "
+                              "(a label is letters, digits, _ . -)")
+        if label in seen:
+            raise MethodError(f"--methods: {label!r} is listed twice; give the second a label of its own "
+                              f"(e.g. {label}2={spec})")
+        seen[label] = MethodSpec(label, spec, {})
+        out.append(seen[label])
+    if not out:
+        raise MethodError("--methods: give at least one method")
+    for arg in method_args or []:
+        key, eq, value = arg.partition("=")
+        label, dot, option = key.rpartition(".")
+        if not eq or not dot or not label or not option:
+            raise MethodError(f"--method-arg {arg!r}: expected LABEL.KEY=VALUE")
+        if label not in seen:
+            raise MethodError(f"--method-arg {arg!r}: no method labelled {label!r} in --methods "
+                              f"({', '.join(seen)})")
+        if option in seen[label].options:
+            raise MethodError(f"--method-arg {arg!r}: {label}.{option} is given twice")
+        seen[label].options[option] = _literal(value)
+    return out
 
 
 register_lazy("gt", "baselines.ground_truth:GroundTruth")

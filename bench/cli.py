@@ -5,7 +5,9 @@ Subcommands register in :data:`COMMANDS` (name -> (help, add_arguments, run)).
 from __future__ import annotations
 
 import argparse
+import ast
 import csv
+import os
 import sys
 from pathlib import Path
 
@@ -13,8 +15,8 @@ __all__ = ["main", "build_parser"]
 
 
 def _add_inspect(p: argparse.ArgumentParser) -> None:
-    p.add_argument("path", help="a DexGraspNet-layout folder (root/dataset/*.npy, root/meshdata/), or mini "
-                                "(the bundled benchmark)")
+    p.add_argument("path", help="a DexGraspNet-layout folder (root/dataset/*.npy, root/meshdata/), "
+                                "dexgraspnet:PATH, or mini (the bundled benchmark)")
     p.add_argument("--split", default=None,
                    help="only this split's objects (train or test for mini; needs a manifest.json with splits)")
     p.add_argument("--grasps", action="store_true",
@@ -28,8 +30,8 @@ def _add_inspect(p: argparse.ArgumentParser) -> None:
 
 
 def _run_inspect(args: argparse.Namespace) -> int:
-    from bench.run import open_dataset
-    from dgtr.data.inspect import inspect_dataset
+    from dgtr.data.specs import open_dataset
+    from dgtr.data.inspection import inspect_dataset
 
     ds = open_dataset(args.path, split=args.split)
     progress = None
@@ -67,39 +69,120 @@ def _run_inspect(args: argparse.Namespace) -> int:
 
 
 def _add_run(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--dataset", required=True,
-                   help="dexgraspnet:PATH (a DexGraspNet-layout folder) or mini (the bundled benchmark)")
-    p.add_argument("--methods", required=True, help="comma-separated method names, e.g. gt or dgtr,ddg")
+    from baselines.registry import ENTRY_POINT_GROUP
+    from dgtr.data.specs import DATASET_SPEC_HELP
+
+    p.add_argument("--dataset", required=True, help=DATASET_SPEC_HELP)
+    p.add_argument("--methods", required=True, metavar="[LABEL=]METHOD,...",
+                   help="comma-separated methods: a registered name (gt, ...), an installed entry point of "
+                        f"group {ENTRY_POINT_GROUP}, or module:Class for any importable GraspMethod. LABEL "
+                        "(default: the name) names the method's rows and its --method-arg options; use two "
+                        "labels to run one method twice with different options, e.g. dgtr,notta=dgtr")
+    p.add_argument("--method-arg", dest="method_args", action="append", default=[], metavar="LABEL.KEY=VALUE",
+                   help="an option of one method (repeatable), passed to its constructor: e.g. "
+                        "dgtr.checkpoint=PATH, dgtr.device=cuda, dgtr.n_grasps=16, dgtr.tta=False. Values "
+                        "are Python literals where they parse, strings otherwise")
     p.add_argument("--protocol", default="dexgraspnet", help="hold-test preset: dexgraspnet (default) or dexgraspbench")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
                    help="override one protocol parameter (repeatable), e.g. --set timestep=0.001")
     p.add_argument("--grasps-per-object", type=int, default=None, metavar="K",
-                   help="evaluate the first K grasps per object (default: all)")
+                   help="keep the first K grasps a method returns per (object, scale) (default: all)")
     p.add_argument("--max-objects", type=int, default=None, metavar="N", help="the first N objects by code")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int, default=0,
+                   help="seeds the observation point clouds and every method's sampling (default 0)")
     p.add_argument("--workers", type=int, default=None, help="simulation processes (default: all cores)")
+    p.add_argument("--batch-objects", type=int, default=8, metavar="N",
+                   help="objects whose observations go to a method in one predict call (default 8)")
     p.add_argument("--out", type=Path, required=True, help="output folder (summary.csv, grasps.csv, objects.csv, manifest.json)")
 
 
 def _run_run(args: argparse.Namespace) -> int:
-    from bench.run import SUMMARY_COLUMNS, run_benchmark
-    from sim_eval.provenance import parse_overrides
-
+    from baselines.registry import parse_method_specs
+    from bench.run import run_benchmark
+    from bench.summary import SUMMARY_COLUMNS
     for name, v in (("--grasps-per-object", args.grasps_per_object), ("--max-objects", args.max_objects),
-                    ("--workers", args.workers)):
+                    ("--workers", args.workers), ("--batch-objects", args.batch_objects)):
         if v is not None and v < 1:
             raise ValueError(f"{name}: expected a positive integer, got {v}")
-    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
-    if not methods:
-        raise ValueError("--methods: give at least one method name")
+    methods = parse_method_specs(args.methods, args.method_args)
     rows = run_benchmark(dataset=args.dataset, methods=methods, protocol=args.protocol,
                          protocol_overrides=parse_overrides(args.overrides),
                          grasps_per_object=args.grasps_per_object, max_objects=args.max_objects,
-                         seed=args.seed, workers=args.workers, out=args.out, progress=sys.stderr.isatty())
+                         seed=args.seed, workers=args.workers, batch_objects=args.batch_objects, out=args.out,
+                         progress=sys.stderr.isatty())
     print(" | ".join(SUMMARY_COLUMNS))
     for r in rows:
         print(" | ".join(f"{r[c]:.2f}" if isinstance(r[c], float) else str(r[c]) for c in SUMMARY_COLUMNS))
     print(f"wrote {args.out}/summary.csv, grasps.csv, objects.csv, manifest.json")
+    return 0
+
+
+def parse_overrides(items: list[str]) -> dict:
+    """``["kp=1000", "cone=pyramidal"]`` -> ``{"kp": 1000, "cone": "pyramidal"}``: values are
+    Python literals where they parse, bare strings otherwise (``--set FIELD=VALUE``)."""
+    out = {}
+    for item in items:
+        key, eq, value = item.partition("=")
+        if not eq or not key:
+            raise ValueError(f"--set {item!r}: expected FIELD=VALUE")
+        try:
+            out[key] = ast.literal_eval(value)
+        except (ValueError, SyntaxError):
+            out[key] = value
+    return out
+
+
+def _add_validate_judge(p: argparse.ArgumentParser) -> None:
+    from sim_eval.physics.protocol import PRESETS
+
+    p.add_argument("--root", default="../shared/dexgraspnet_sample",
+                   help="a DexGraspNet-layout folder of validated grasps (default ../shared/dexgraspnet_sample)")
+    p.add_argument("--protocol", action="append", choices=sorted(PRESETS),
+                   help="repeat for several (default: dexgraspnet)")
+    p.add_argument("--workers", type=int, default=os.cpu_count(), help="simulation processes (default: all cores)")
+    p.add_argument("--max-per-object", type=int, default=None, metavar="N",
+                   help="judge N evenly spaced grasps per object (default: all)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
+                   help="protocol override (repeatable), e.g. --set timestep=0.001")
+    p.add_argument("--out", type=Path, default=Path("runs/physics_validation.json"),
+                   help="JSON record (default runs/physics_validation.json)")
+
+
+def _run_validate_judge(args: argparse.Namespace) -> int:
+    import json
+
+    from dgtr.data.dexgraspnet import DexGraspNetDataset
+    from dgtr.provenance import git_commit, package_versions
+    from sim_eval.physics.validate_shared import render, run_protocol
+
+    ds = DexGraspNetDataset(args.root)
+    overrides = parse_overrides(args.overrides)
+    records = []
+    for name in args.protocol or ["dexgraspnet"]:
+        print(f"protocol {name} {overrides or ''}", flush=True)
+        rec = run_protocol(ds, name, overrides, workers=args.workers, max_per_object=args.max_per_object,
+                           log=lambda line: print(line, flush=True))
+        records.append(rec)
+        print(render(rec), flush=True)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    meta = dict(git=git_commit(), versions=package_versions(), root=str(args.root),
+                max_per_object=args.max_per_object, cpu_count=os.cpu_count())
+    args.out.write_text(json.dumps(dict(meta=meta, records=records), indent=1, default=str))
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _add_fixture(p: argparse.ArgumentParser) -> None:
+    p.add_argument("out", type=Path, help="folder to write (DexGraspNet layout)")
+    p.add_argument("--grasps-per-object", type=int, default=16)
+    p.add_argument("--seed", type=int, default=0)
+
+
+def _run_fixture(args: argparse.Namespace) -> int:
+    from dgtr.data.fixture import make_fixture
+
+    make_fixture(args.out, grasps_per_object=args.grasps_per_object, seed=args.seed)
+    print(f"wrote fixture dataset to {args.out}")
     return 0
 
 
@@ -150,7 +233,7 @@ def _add_synth(p: argparse.ArgumentParser) -> None:
 def _run_synth(args: argparse.Namespace) -> int:
     import re
 
-    from dgtr.data.build import build_dataset
+    from dgtr.synthesis.build import build_dataset
     from dgtr.synthesis.pipeline import BuildSettings, ObjectJob
 
     settings = _settings(args, BuildSettings())
@@ -180,7 +263,8 @@ def _run_synth(args: argparse.Namespace) -> int:
 
 
 def _add_build_mini(p: argparse.ArgumentParser) -> None:
-    from dgtr.data.mini import MINI_ROOT, MINI_SETTINGS
+    from dgtr.data.mini import MINI_ROOT
+    from dgtr.synthesis.mini import MINI_SETTINGS
 
     p.add_argument("--out", type=Path, default=MINI_ROOT, help=f"where to write (default {MINI_ROOT})")
     _add_synth_options(p, defaults=MINI_SETTINGS, work_help="runs/mini-work under the current folder")
@@ -189,8 +273,9 @@ def _add_build_mini(p: argparse.ArgumentParser) -> None:
 
 
 def _run_build_mini(args: argparse.Namespace) -> int:
-    from dgtr.data.build import build_dataset
-    from dgtr.data.mini import MINI_ROOT, MINI_SETTINGS, mini_jobs
+    from dgtr.synthesis.build import build_dataset
+    from dgtr.data.mini import MINI_ROOT
+    from dgtr.synthesis.mini import MINI_SETTINGS, mini_jobs
 
     settings = _settings(args, MINI_SETTINGS)
     if args.max_objects is not None and args.max_objects < 1:
@@ -210,9 +295,13 @@ def _run_build_mini(args: argparse.Namespace) -> int:
 
 
 def _add_perf(p: argparse.ArgumentParser) -> None:
-    p.add_argument("what", choices=["synth", "steps"],
+    p.add_argument("what", choices=["synth", "steps", "judge"],
                    help="synth: where grasp-synthesis time goes; steps: validated yield and throughput "
-                        "against the optimiser's step count (--steps, --objects)")
+                        "against the optimiser's step count (--steps, --objects); judge: hold-test time per "
+                        "grasp, bare mj_step cost and 1- vs 2-worker throughput on --root")
+    p.add_argument("--root", default="../shared/dexgraspnet_sample",
+                   help="judge: a DexGraspNet-layout dataset spec (default ../shared/dexgraspnet_sample)")
+    p.add_argument("--n", type=int, default=10, help="judge: grasps per object (default 10)")
     p.add_argument("--steps", default="300,600,1200", help="steps: comma-separated step counts")
     p.add_argument("--objects", default="procedural:box:7,procedural:mug:7,procedural:torus:7",
                    help="steps: comma-separated mesh sources")
@@ -236,13 +325,15 @@ def _run_perf(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
     if args.what == "steps":
         return _run_steps_study(args)
+    if args.what == "judge":
+        return _run_judge_timing(args)
     r = profile_synthesis(args.object, scale=args.scale, n_hands=args.hands)
     print(f"{args.object} at scale {args.scale}: {r.pop('pieces')} convex pieces, {r.pop('hands')} hands, "
           f"one thread")
     for k, v in r.items():
         print(f"  {k:<55} {1000 * v:9.1f} ms")
     if args.manifest:
-        from dgtr.data.build import yield_by_kind
+        from dgtr.synthesis.build import yield_by_kind
 
         m = json.loads(args.manifest.read_text())
         rows = yield_by_kind(m)
@@ -281,6 +372,22 @@ def _run_steps_study(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_judge_timing(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from dgtr.data.specs import open_dataset
+    from sim_eval.physics.timing import judge_timing
+
+    r = judge_timing(open_dataset(args.root), n=args.n)
+    us = np.asarray(r["mj_step_us"])
+    print(f"per grasp, one core, simulation only: {r['sim_s_per_grasp']:.3f} s ({r['n_simulated']} grasps)")
+    print(f"bare mj_step: {us.mean():.0f} us (per object {np.round(us).astype(int).tolist()}) "
+          f"x {r['full_grasp_steps']} steps = {us.mean() * r['full_grasp_steps'] / 1e6:.3f} s per full-length grasp")
+    for workers, gps in r["grasps_per_s"].items():
+        print(f"throughput, {workers} worker(s) (incl. torch prep in the parent): {gps:.2f} grasps/s")
+    return 0
+
+
 def _fmt(x, nd: int) -> str:
     return "" if x is None else f"{x:.{nd}f}"
 
@@ -290,9 +397,14 @@ COMMANDS = {
     "run": ("evaluate methods on a dataset: MuJoCo six-direction test, Q1, Pen, diversity", _add_run, _run_run),
     "synth": ("synthesise grasps for meshes (DexGraspNet energy + optimiser), keep those that pass the "
               "six-direction test; writes a DexGraspNet-layout dataset", _add_synth, _run_synth),
-    "perf": ("measure where time goes (synth: one optimiser step by energy term, and the judge)",
+    "perf": ("measure where time goes (synth: one optimiser step by energy term; steps: yield against step "
+             "count; judge: the hold test)",
              _add_perf, _run_perf),
     "build-mini": ("rebuild the bundled mini benchmark (80 objects; resumable)", _add_build_mini, _run_build_mini),
+    "validate-judge": ("validate the hold test on Isaac-Gym-validated grasps against three negative controls "
+                       "(palm away, open hand, other object)", _add_validate_judge, _run_validate_judge),
+    "fixture": ("write a tiny DexGraspNet-layout demo dataset (3 primitives; not a benchmark)", _add_fixture,
+                _run_fixture),
 }
 
 

@@ -2,24 +2,22 @@
 
 Writes, under ``--out DIR``:
 
-- ``summary.csv``: one row per method, columns :data:`SUMMARY_COLUMNS` (percentages 0-100).
-- ``grasps.csv``: one row per grasp (object, scale, grasp index, every metric, the six
-  per-direction outcomes, the failure reason). Appended object by object, so a crash
-  loses at most the object in flight.
-- ``objects.csv``: one row per (method, object): counts, means and diversity.
-- ``manifest.json``: the command's arguments, the protocol's every parameter, git
-  commit, package versions, seed, timings.
+- ``grasps.csv``, ``objects.csv``: the per-grasp and per-(method, object) tables
+  (:mod:`bench.tables`), appended object by object;
+- ``summary.csv``: one row per method, computed from those two tables alone
+  (:mod:`bench.summary`, which defines every aggregate);
+- ``manifest.json``: the command, the dataset, every protocol parameter, each method's
+  description (name, options, checkpoint digest, parameter count), git commit, package
+  versions, seed, timings.
 
-Aggregation: ``q1``, ``pen_cm`` are means over grasps; ``eta_np``, ``eta_tb``,
-``success_any``, ``success_all`` are % of grasps; ``delta_*`` are per-object occupancies
-averaged over objects. A grasp with non-finite values counts as failed everywhere
-(Q1 = 0, not non-penetrating, not held) and is left out of the Pen mean. An object for
-which a method returns no grasps counts in ``n_objects`` with zero diversity (and adds
-no grasps to the rates).
+The loop: objects go in batches of ``batch_objects``; for each batch the harness
+prepares one observation per (object, scale) (:func:`bench.evaluate.observations`),
+asks each method for all of the batch's grasps in one :meth:`GraspMethod.predict`
+call, keeps at most ``grasps_per_object`` per observation, and judges each object
+(:func:`bench.evaluate.evaluate_object`).
 """
 from __future__ import annotations
 
-import csv
 import json
 import sys
 import time
@@ -28,170 +26,112 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from sim_eval.provenance import git_commit, package_versions
+from baselines.method import GraspMethod, MethodError
+from baselines.registry import MethodSpec, build_method
+from bench.evaluate import OBSERVATION_POINTS, evaluate_object, observations
+from bench.summary import summarise_run, write_summary
+from bench.tables import GRASP_COLUMNS, OBJECT_COLUMNS, TableWriter, empty_object_row, grasp_rows, object_row
+from dgtr.data.specs import open_dataset
+from dgtr.grasp import GraspBatch
+from dgtr.provenance import git_commit, package_versions
 
-__all__ = ["run_benchmark", "SUMMARY_COLUMNS", "open_dataset"]
-
-SUMMARY_COLUMNS = ["method", "protocol", "n_objects", "n_grasps", "q1", "pen_cm", "eta_np", "eta_tb",
-                   "success_any", "success_all", "delta_t", "delta_r", "delta_q"]
-DIRECTIONS = ["+x", "-x", "+y", "-y", "+z", "-z"]
-
-
-def open_dataset(spec: str, split: str | None = None):
-    """``mini`` / ``mini:SPLIT`` (the bundled benchmark; default split ``test``),
-    ``dexgraspnet:PATH`` or a plain ``PATH`` -> :class:`DexGraspNetDataset`.
-    ``split`` overrides a split named in ``spec``."""
-    from dgtr.data.dexgraspnet import DexGraspNetDataset
-
-    kind, _, rest = spec.partition(":")
-    if kind == "mini":
-        from dgtr.data.mini import mini_available, mini_root
-
-        if not mini_available():
-            raise FileNotFoundError(f"--dataset mini: the bundled benchmark is missing from {mini_root()} "
-                                    "(rebuild it with `bench build-mini`)")
-        return DexGraspNetDataset(mini_root(), split=split or rest or "test")
-    if rest and kind == "dexgraspnet":
-        return DexGraspNetDataset(rest, split=split)
-    if rest and len(kind) > 1:
-        raise ValueError(f"--dataset {spec!r}: unknown kind {kind!r}; expected mini[:SPLIT] or dexgraspnet:PATH")
-    return DexGraspNetDataset(spec, split=split)
+__all__ = ["run_benchmark"]
 
 
-def _finite(grasps) -> np.ndarray:
-    return grasps.finite_mask().cpu().numpy()
+def _check_output(label: str, obs, out) -> list[GraspBatch]:
+    if not isinstance(out, (list, tuple)) or len(out) != len(obs):
+        raise MethodError(f"method {label!r}: predict returned {type(out).__name__} of "
+                          f"{len(out) if hasattr(out, '__len__') else '?'} items for {len(obs)} observations; "
+                          "expected a list with one GraspBatch per observation")
+    for o, g in zip(obs, out):
+        if not isinstance(g, GraspBatch):
+            raise MethodError(f"method {label!r}: predict returned a {type(g).__name__} for {o.code}; "
+                              "expected a GraspBatch")
+        if len(g) and not torch.allclose(g.scale.double().cpu(), torch.tensor(o.scale, dtype=torch.float64),
+                                         rtol=0, atol=1e-6):
+            raise MethodError(f"method {label!r}: grasps for {o.code} at scale {o.scale:g} carry scales "
+                              f"{sorted(set(np.round(g.scale.double().cpu().numpy(), 6).tolist()))[:3]}; "
+                              "each grasp must carry its observation's scale")
+    return list(out)
 
 
-def _evaluate_object(obj, grasps, *, hand, pool, protocol, object_points):
-    """Per-grasp metrics of one object's grasps: dict of (B,) / (B, 6) arrays."""
-    from sim_eval.metrics.penetration import penetration_cm
-    from sim_eval.metrics.q1 import q1
-
-    B = len(grasps)
-    hold = pool.run(obj, grasps, protocol=protocol)
-    ok = _finite(grasps)
-    pen = np.full(B, np.nan)
-    q = np.zeros(B)
-    if ok.any():
-        idx = torch.as_tensor(np.flatnonzero(ok))
-        good = grasps[idx]
-        pen[ok] = penetration_cm(hand, obj, good, object_points=object_points)
-        q[ok] = q1(hand, obj, good, penetration_m=pen[ok] / 100.0)
-    return dict(q1=q, pen_cm=pen, held=hold.held, displacement=hold.displacement,
-                rotation_deg=hold.rotation_deg, reason=hold.grasp_reason, seconds=hold.seconds)
-
-
-def run_benchmark(*, dataset: str, methods: list[str], protocol: str = "dexgraspnet",
+def run_benchmark(*, dataset: str, methods: list[MethodSpec], protocol: str = "dexgraspnet",
                   protocol_overrides: dict | None = None, grasps_per_object: int | None = None,
                   max_objects: int | None = None, seed: int = 0, workers: int | None = None,
-                  out: str | Path, progress: bool = True) -> list[dict]:
-    """Run the benchmark; returns the summary rows (also written to ``out``)."""
-    from baselines.registry import get_method
+                  batch_objects: int = 8, out: str | Path, progress: bool = True) -> list[dict]:
+    """Run the benchmark (see the module doc); returns the summary rows (also written).
+
+    ``methods``: :class:`MethodSpec` s (``baselines.registry.parse_method_specs``).
+    ``grasps_per_object``: keep the first K grasps of each (object, scale).
+    """
     from dgtr.hand.model import HandModel
-    from sim_eval.metrics.diversity import diversity_metrics
-    from sim_eval.metrics.penetration import PEN_POINTS, eta_np, eta_tb
     from sim_eval.physics.pool import HoldTestPool
     from sim_eval.physics.protocol import get_protocol
 
     t_start = time.time()
     ds = open_dataset(dataset)
     proto = get_protocol(protocol, **(protocol_overrides or {}))
-    method_objs = [get_method(m) for m in methods]  # unknown names fail before any work
+    labels = [m.label for m in methods]
+    if len(set(labels)) != len(labels):
+        raise MethodError(f"methods: duplicate labels in {labels}")
+    built: list[GraspMethod] = [build_method(m.spec, m.options, dataset=ds) for m in methods]  # fail before work
     codes = ds.codes[:max_objects] if max_objects else ds.codes
     if not codes:
         raise ValueError(f"{dataset}: no objects to evaluate")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     manifest = dict(command=sys.argv, dataset=dataset, dataset_root=str(ds.root), split=ds.split,
-                    dataset_manifest_digest=ds.manifest().get("settings_digest"), methods=methods, protocol=proto.to_dict(),
-                    grasps_per_object=grasps_per_object, max_objects=max_objects, seed=seed,
-                    workers=workers, objects=codes, git_commit=git_commit(), versions=package_versions(),
-                    started=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+                    dataset_manifest_digest=ds.manifest().get("settings_digest"),
+                    methods=[dict(label=m.label, spec=m.spec, **b.describe()) for m, b in zip(methods, built)],
+                    protocol=proto.to_dict(), grasps_per_object=grasps_per_object, max_objects=max_objects,
+                    seed=seed, observation_points=OBSERVATION_POINTS, workers=workers,
+                    batch_objects=batch_objects, objects=codes, git_commit=git_commit(),
+                    versions=package_versions(), started=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2, default=str))
-
-    grasp_cols = (["method", "object", "scale", "grasp_index", "q1", "pen_cm", "success_any", "success_all"]
-                  + [f"held_{d}" for d in DIRECTIONS] + [f"disp_m_{d}" for d in DIRECTIONS]
-                  + [f"rot_deg_{d}" for d in DIRECTIONS] + ["reason"])
-    object_cols = ["method", "object", "n_grasps", "q1", "pen_cm", "success_any", "success_all", "delta_t",
-                   "delta_r", "delta_q", "joint_std", "pca_diversity", "sim_seconds"]
-    gfile = (out / "grasps.csv").open("w", newline="")
-    ofile = (out / "objects.csv").open("w", newline="")
-    gw, ow = csv.writer(gfile), csv.writer(ofile)
-    gw.writerow(grasp_cols)
-    ow.writerow(object_cols)
     hand = HandModel()
-    per_method: dict[str, dict] = {m: dict(objects=0, q1=[], pen=[], any=[], all=[], dt=[], dr=[], dq=[])
-                                   for m in methods}
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=len(codes) * len(methods), desc="bench run", unit="obj", file=sys.stderr)
+    predict_s = {m.label: 0.0 for m in methods}
     try:
-        with HoldTestPool(workers=workers) as pool:
-            for code in codes:
-                obj = ds.load_object(code)
-                object_points, _ = obj.surface_points(PEN_POINTS, seed=seed)
-                for name, method in zip(methods, method_objs):
-                    grasps = method.predict(ds, code, k=grasps_per_object, seed=seed)
-                    acc = per_method[name]
-                    acc["objects"] += 1
-                    if len(grasps) == 0:  # counts as an object with zero diversity, no grasps
-                        ow.writerow([name, code, 0, "", "", "", ""] + ["0.0000"] * 5 + ["0.00"])
-                        for k in ("dt", "dr", "dq"):
-                            acc[k].append(0.0)
+        with HoldTestPool(workers=workers) as pool, TableWriter(out / "grasps.csv", GRASP_COLUMNS) as gw, \
+                TableWriter(out / "objects.csv", OBJECT_COLUMNS) as ow:
+            for start in range(0, len(codes), batch_objects):
+                batch = codes[start:start + batch_objects]
+                objs = {c: ds.load_object(c) for c in batch}
+                obs = {c: observations(c, objs[c], ds.grasps(c, dtype=torch.float64).scale, seed=seed)
+                       for c in batch}
+                flat = [o for c in batch for o in obs[c]]
+                for spec, method in zip(methods, built):
+                    t0 = time.perf_counter()
+                    preds = _check_output(spec.label, flat, method.predict(flat, seed=seed))
+                    predict_s[spec.label] += time.perf_counter() - t0
+                    i = 0
+                    for code in batch:
+                        parts = preds[i:i + len(obs[code])]
+                        i += len(obs[code])
+                        parts = [p[:grasps_per_object] if grasps_per_object else p for p in parts]
+                        grasps = GraspBatch.cat(parts) if parts else None
+                        if grasps is None or len(grasps) == 0:
+                            ow.write([empty_object_row(spec.label, code)])
+                        else:
+                            r = evaluate_object(objs[code], grasps, pool=pool, protocol=proto, hand=hand)
+                            scales = grasps.scale.double().cpu().numpy()
+                            gw.write(grasp_rows(spec.label, code, scales, r))
+                            ow.write([object_row(spec.label, code, r)])
+                        gw.flush()
+                        ow.flush()
                         if bar:
                             bar.update(1)
-                        continue
-                    r = _evaluate_object(obj, grasps, hand=hand, pool=pool, protocol=proto,
-                                         object_points=object_points)
-                    s_any, s_all = r["held"].any(1), r["held"].all(1)
-                    div = diversity_metrics(grasps[grasps.finite_mask()])
-                    scales = grasps.scale.double().numpy()
-                    for b in range(len(grasps)):
-                        gw.writerow([name, code, f"{scales[b]:.6g}", b, f"{r['q1'][b]:.6f}", f"{r['pen_cm'][b]:.6f}",
-                                     int(s_any[b]), int(s_all[b])] + [int(x) for x in r["held"][b]]
-                                    + [f"{x:.6f}" for x in r["displacement"][b]]
-                                    + [f"{x:.3f}" for x in r["rotation_deg"][b]] + [r["reason"][b]])
-                    ow.writerow([name, code, len(grasps), f"{r['q1'].mean():.6f}", f"{np.nanmean(r['pen_cm']):.6f}",
-                                 f"{100 * s_any.mean():.3f}", f"{100 * s_all.mean():.3f}"]
-                                + [f"{div[k]:.4f}" for k in ("delta_t", "delta_r", "delta_q", "joint_std",
-                                                              "pca_diversity")] + [f"{r['seconds']:.2f}"])
-                    gfile.flush()
-                    ofile.flush()
-                    acc["q1"].append(r["q1"])
-                    acc["pen"].append(r["pen_cm"])
-                    acc["any"].append(s_any)
-                    acc["all"].append(s_all)
-                    acc["dt"].append(div["delta_t"])
-                    acc["dr"].append(div["delta_r"])
-                    acc["dq"].append(div["delta_q"])
-                    if bar:
-                        bar.update(1)
     finally:
-        gfile.close()
-        ofile.close()
         if bar:
             bar.close()
-
-    rows = []
-    for name in methods:
-        acc = per_method[name]
-        if not acc["q1"]:
-            continue
-        q, pen = np.concatenate(acc["q1"]), np.concatenate(acc["pen"])
-        pen_np = np.where(np.isnan(pen), np.inf, pen)  # an invalid grasp is not non-penetrating
-        rows.append(dict(method=name, protocol=proto.name, n_objects=acc["objects"], n_grasps=len(q),
-                         q1=q.mean(), pen_cm=np.nanmean(pen), eta_np=eta_np(pen_np), eta_tb=eta_tb(q),
-                         success_any=100 * np.concatenate(acc["any"]).mean(),
-                         success_all=100 * np.concatenate(acc["all"]).mean(),
-                         delta_t=np.mean(acc["dt"]), delta_r=np.mean(acc["dr"]), delta_q=np.mean(acc["dq"])))
-    with (out / "summary.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, SUMMARY_COLUMNS)
-        w.writeheader()
-        for row in rows:
-            w.writerow({k: (f"{v:.4f}" if isinstance(v, (float, np.floating)) else v) for k, v in row.items()})
+    rows = summarise_run(out, protocol=proto.name, methods=labels)
+    write_summary(out / "summary.csv", rows)
     manifest["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     manifest["seconds"] = round(time.time() - t_start, 1)
+    manifest["predict_seconds"] = {k: round(v, 3) for k, v in predict_s.items()}
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2, default=str))
     return rows

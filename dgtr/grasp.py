@@ -17,16 +17,49 @@ from __future__ import annotations
 import dataclasses
 from typing import Iterable, Mapping
 
+import numpy as np
 import torch
 
 from dgtr.geometry.rotations import (euler_xyz_to_matrix, matrix_to_euler_xyz,
                                      matrix_to_quaternion, quaternion_to_matrix)
-from dgtr.hand.joints import JOINT_NAMES, NUM_JOINTS, joint_limits
+from dgtr.hand.joints import JOINT_NAMES, NUM_JOINTS, clamp_joints, joint_limits
 
-__all__ = ["GraspBatch", "GraspValidationError", "TRANSLATION_KEYS", "ROTATION_KEYS"]
+__all__ = ["GraspBatch", "GraspValidationError", "TRANSLATION_KEYS", "ROTATION_KEYS", "SCALE_DECIMALS",
+           "scale_key", "group_by_scale", "proper_rotation_mask", "ROTATION_TOLERANCE"]
 
 TRANSLATION_KEYS = ("WRJTx", "WRJTy", "WRJTz")
 ROTATION_KEYS = ("WRJRx", "WRJRy", "WRJRz")
+#: object scales that agree to this many decimals are one scale (one compiled physics
+#: scene, one training item, one observation)
+SCALE_DECIMALS = 6
+#: a rotation is proper when ``max |R^T R - I| < ROTATION_TOLERANCE`` and ``det R > 0``
+ROTATION_TOLERANCE = 1e-3
+
+
+def scale_key(scale: float) -> float:
+    """``scale`` rounded to :data:`SCALE_DECIMALS`: the key grasps are grouped by."""
+    return round(float(scale), SCALE_DECIMALS)
+
+
+def group_by_scale(scale, index=None) -> dict[float, np.ndarray]:
+    """Indices grouped by :func:`scale_key`, in increasing scale: ``{scale: (n_s,) int64}``.
+
+    ``scale (B,)`` (array or tensor); ``index (n,)``: group only these (default all)."""
+    s = scale.detach().cpu().double().numpy() if isinstance(scale, torch.Tensor) else np.asarray(scale, np.float64)
+    index = np.arange(len(s)) if index is None else np.asarray(index, np.int64)
+    out: dict[float, list[int]] = {}
+    for b in index:
+        out.setdefault(scale_key(s[b]), []).append(int(b))
+    return {k: np.asarray(out[k], np.int64) for k in sorted(out)}
+
+
+def proper_rotation_mask(R: torch.Tensor) -> torch.Tensor:
+    """``R (B, 3, 3)`` -> ``(B,)`` bool: orthonormal within :data:`ROTATION_TOLERANCE`
+    with ``det > 0`` (non-finite entries give ``False``)."""
+    R = torch.nan_to_num(R, nan=2.0, posinf=2.0, neginf=2.0)
+    eye = torch.eye(3, dtype=R.dtype, device=R.device)
+    ortho_err = (R.transpose(1, 2) @ R - eye).abs().amax(dim=(1, 2))
+    return (ortho_err < ROTATION_TOLERANCE) & (torch.linalg.det(R) > 0)
 
 
 class GraspValidationError(ValueError):
@@ -131,6 +164,23 @@ class GraspBatch:
             ok &= torch.isfinite(x.reshape(B, -1)).all(dim=1)
         return ok
 
+    def valid_mask(self) -> torch.Tensor:
+        """``(B,)`` bool: finite, a proper rotation and a scale > 0 -- what the judge and
+        the metrics need to compute anything. (Joint limits are a separate question:
+        :meth:`joint_violation`.)"""
+        ok = self.finite_mask()
+        ok &= proper_rotation_mask(self.rotation)
+        ok &= torch.nan_to_num(self.scale, nan=-1.0) > 0
+        return ok
+
+    def subsample(self, n: int | None) -> "GraspBatch":
+        """``n`` grasps evenly spaced over the batch, first and last included (all when
+        ``n`` is None or at least ``len(self)``)."""
+        if n is None or n >= len(self):
+            return self
+        idx = torch.as_tensor(np.unique(np.linspace(0, len(self) - 1, n).round().astype(int)))
+        return self[idx]
+
     def joint_violation(self) -> torch.Tensor:
         """``(B, 22)`` radians outside the limits (0 inside)."""
         lo, hi = joint_limits(dtype=self.joints.dtype, device=self.joints.device)
@@ -151,10 +201,7 @@ class GraspBatch:
                     f"{name}: non-finite values (NaN/Inf) in grasps {_first(bad)}")
         if (self.scale <= 0).any():
             raise GraspValidationError(f"scale: must be > 0, grasps {_first(self.scale <= 0)}")
-        R = self.rotation
-        eye = torch.eye(3, dtype=R.dtype, device=R.device)
-        ortho_err = (R.transpose(1, 2) @ R - eye).abs().amax(dim=(1, 2))
-        bad = (ortho_err > 1e-3) | (torch.linalg.det(R) < 0)
+        bad = ~proper_rotation_mask(self.rotation)
         if bad.any():
             raise GraspValidationError(f"rotation: not a proper rotation matrix in grasps {_first(bad)}")
         viol = self.joint_violation()
@@ -167,8 +214,7 @@ class GraspBatch:
                     f"joints: outside limits in {int(bad.sum())} grasps {_first(bad)}; e.g. grasp {b} "
                     f"{JOINT_NAMES[j]} = {float(self.joints[b, j]):.4f} rad. Pass clamp=True to clamp.")
         if clamp:
-            lo, hi = joint_limits(dtype=self.joints.dtype, device=self.joints.device)
-            return dataclasses.replace(self, joints=torch.maximum(torch.minimum(self.joints, hi), lo))
+            return dataclasses.replace(self, joints=clamp_joints(self.joints))
         return self
 
 

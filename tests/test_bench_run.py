@@ -5,13 +5,30 @@ import json
 import pytest
 
 from bench.cli import main
-from bench.run import SUMMARY_COLUMNS
+from bench.summary import SUMMARY_COLUMNS
 from dgtr.data.fixture import make_fixture
 
 
+def _expected_grasps(root, n_objects: int, k: int) -> int:
+    """--grasps-per-object K keeps the first K grasps of each (object, scale)."""
+    import torch
+
+    from dgtr.data.dexgraspnet import DexGraspNetDataset
+    from dgtr.grasp import group_by_scale
+
+    ds = DexGraspNetDataset(root)
+    return sum(min(k, len(idx)) for c in ds.codes[:n_objects]
+               for idx in group_by_scale(ds.grasps(c, dtype=torch.float64).scale).values())
+
+
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory):
-    root = make_fixture(tmp_path_factory.mktemp("fx"), grasps_per_object=3)
+def fixture_root(tmp_path_factory):
+    return make_fixture(tmp_path_factory.mktemp("fx"), grasps_per_object=3)
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory, fixture_root):
+    root = fixture_root
     out = tmp_path_factory.mktemp("out")
     assert main(["run", "--dataset", f"dexgraspnet:{root}", "--methods", "gt", "--max-objects", "2",
                  "--grasps-per-object", "2", "--workers", "1", "--out", str(out),
@@ -19,12 +36,14 @@ def run_dir(tmp_path_factory):
     return out
 
 
-def test_outputs(run_dir):
+def test_outputs(run_dir, fixture_root):
+    n = _expected_grasps(fixture_root, 2, 2)
+    assert n == 6  # box: 3 scales x 1 grasp; cylinder: 1 + min(2, 2)
     rows = list(csv.DictReader((run_dir / "summary.csv").open()))
     assert list(rows[0]) == SUMMARY_COLUMNS
-    assert rows[0]["method"] == "gt" and rows[0]["n_objects"] == "2" and rows[0]["n_grasps"] == "4"
+    assert rows[0]["method"] == "gt" and rows[0]["n_objects"] == "2" and rows[0]["n_grasps"] == str(n)
     grasps = list(csv.DictReader((run_dir / "grasps.csv").open()))
-    assert len(grasps) == 4 and {"held_+x", "held_-z", "reason", "q1", "pen_cm"} <= set(grasps[0])
+    assert len(grasps) == n and {"held_+x", "held_-z", "reason", "q1", "pen_cm"} <= set(grasps[0])
     manifest = json.loads((run_dir / "manifest.json").read_text())
     assert manifest["protocol"]["name"] == "dexgraspnet" and manifest["protocol"]["hold_time"] == 0.2
     assert manifest["git_commit"] and "mujoco" in manifest["versions"]
@@ -72,10 +91,12 @@ def test_nan_grasp_fails_and_the_run_goes_on(tmp_path):
     assert main(["run", "--dataset", str(root), "--methods", "gt", "--max-objects", "1", "--workers", "1",
                  "--out", str(out), "--set", "hold_time=0.2"]) == 0
     rows = list(csv.DictReader((out / "grasps.csv").open()))
-    assert [r["reason"] for r in rows][1] == "invalid_input" and rows[1]["q1"] == "0.000000"
+    bad = [r for r in rows if r["reason"] == "invalid_input"]
+    assert len(bad) == 1 and bad[0]["q1"] == "0.000000" and bad[0]["pen_cm"] == "nan"
+    good = next(r for r in rows if r["reason"] != "invalid_input")
     summary = next(csv.DictReader((out / "summary.csv").open()))
     assert summary["n_grasps"] == "2"
-    valid_np = float(rows[0]["pen_cm"]) < 0.5
+    valid_np = float(good["pen_cm"]) < 0.5
     assert float(summary["eta_np"]) == 50.0 * valid_np  # the NaN grasp is never non-penetrating
 
 

@@ -9,7 +9,7 @@ from scipy.optimize import minimize
 from dgtr.grasp import GraspBatch
 from dgtr.hand.joints import JOINT_LOWER, JOINT_UPPER
 from sim_eval.metrics import diversity as D
-from sim_eval.metrics.penetration import eta_np, eta_tb, penetration_cm
+from sim_eval.metrics.penetration import eta_np, eta_tb, penetration_cm, penetration_points
 from sim_eval.metrics.q1 import _cone_edges, q1, q1_from_contacts
 
 from conftest import random_joints, random_rotations
@@ -71,8 +71,8 @@ def test_penetration_matches_brute_force(hand64):
     obj = ObjectModel([trimesh.creation.box(extents=[1.0, 0.6, 0.4])], dtype=torch.float64)
     g = GraspBatch(torch.tensor([[0.0, 0.02, 0.0], [0.0, 0.3, 0.0]], dtype=torch.float64),
                    random_rotations(2, seed=1), random_joints(2, seed=1), torch.full((2,), 0.1, dtype=torch.float64))
-    pts, _ = obj.surface_points(512)
-    pen = penetration_cm(hand64, obj, g, object_points=pts)
+    pts = penetration_points(obj, 512)
+    pen = penetration_cm(hand64, obj, g, n_points=512)
     # slow reference: every point against every primitive, one grasp at a time
     T = hand64.link_poses(g)
     for b in range(2):

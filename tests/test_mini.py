@@ -8,9 +8,10 @@ import pytest
 import torch
 
 from bench.cli import main
-from bench.run import open_dataset
+from dgtr.data.specs import open_dataset
 from dgtr.data.dexgraspnet import DexGraspNetDataset
-from dgtr.data.mini import MINI_ROOT, MINI_SETTINGS, mini_specs
+from dgtr.data.mini import MINI_ROOT, mini_specs
+from dgtr.synthesis.mini import MINI_SETTINGS
 
 
 
@@ -62,14 +63,14 @@ def test_bench_inspect_mini_splits(capsys, manifest):
 def test_grasps_rejudged_hold(hand64, manifest):
     """A few shipped grasps, re-judged now, still hold (the judge is deterministic here;
     one marginal flip is tolerated across platforms)."""
-    from sim_eval.physics.hold_test import six_direction_test
+    from sim_eval.physics.hold import JudgeHands, six_direction_test
 
     ds = open_dataset("mini:test")
     real = next(c for c in ds.codes if c.startswith("pybullet-"))
     held = []
     for code in (ds.codes[0], real):
         g = ds.grasps(code, dtype=torch.float64)[torch.arange(3)]
-        held += six_direction_test(ds.load_object(code), g, protocol="dexgraspnet", hand=hand64).success_all.tolist()
+        held += six_direction_test(ds.load_object(code), g, protocol="dexgraspnet", hands=JudgeHands(hand64)).success_all.tolist()
     assert sum(held) >= len(held) - 1
 
 

@@ -12,7 +12,7 @@ import trimesh
 from dgtr.grasp import GraspBatch
 from dgtr.hand.model import HandModel
 from dgtr.objects.model import ObjectModel
-from sim_eval.physics.hold_test import SceneCache, six_direction_test
+from sim_eval.physics.hold import JudgeHands, SceneCache, six_direction_test
 from sim_eval.physics.protocol import (PRESETS, Protocol, UnknownProtocolError,
                                        get_protocol)
 from sim_eval.physics.scene import adjacent_link_pairs, build_scene
@@ -23,8 +23,8 @@ SHARED = Path(__file__).resolve().parents[1] / ".." / "shared" / "dexgraspnet_sa
 
 
 @pytest.fixture(scope="module")
-def hand() -> HandModel:
-    return HandModel(dtype=torch.float64)
+def hand() -> JudgeHands:
+    return JudgeHands(HandModel(dtype=torch.float64))
 
 
 @pytest.fixture(scope="module")
@@ -61,12 +61,14 @@ def test_presets_and_overrides():
 
 
 def test_squeeze_points_picks_a_denser_hand(hand):
-    from sim_eval.physics.hold_test import _squeeze_hand
-
-    assert _squeeze_hand(hand, hand.n_surface_points) is hand
-    dense = _squeeze_hand(hand, 4096)
+    base = hand.for_points(1024)
+    assert base.n_surface_points == 1024 and hand.for_points(1024) is base
+    dense = hand.for_points(4096)
     assert dense.n_surface_points == 4096 and dense.dtype == torch.float64
-    assert _squeeze_hand(hand, 4096) is dense  # cached
+    assert hand.for_points(4096) is dense  # kept by its owner
+    assert JudgeHands().for_points(1024) is not base  # no cache shared between owners
+    with pytest.raises(ValueError, match="float64"):
+        JudgeHands(HandModel(dtype=torch.float32))
     with pytest.raises(ValueError, match="squeeze_points"):
         get_protocol("dexgraspnet", squeeze_points=8)
     with pytest.raises(ValueError, match="object_density, object_mass"):
@@ -91,7 +93,7 @@ def test_scene_contents(box):
 
 # ---------------------------------------------------------------- failures are reported, never raised
 def test_far_hand_fails_every_direction(box, hand):
-    r = six_direction_test(box, _grasp([0.0, 0.0, 0.5]), hand=hand)
+    r = six_direction_test(box, _grasp([0.0, 0.0, 0.5]), hands=hand)
     assert not r.held.any()
     assert set(r.reason[0]) <= {"slipped", "lost_contact"}
     assert r.success_any.tolist() == [False]
@@ -103,7 +105,7 @@ def test_invalid_input_and_good_grasp_in_one_batch(box, hand):
     t[1, 0] = float("nan")
     q = g.joints.clone()
     q[2, 3] = float("inf")
-    r = six_direction_test(box, dataclasses.replace(g, translation=t, joints=q), hand=hand)
+    r = six_direction_test(box, dataclasses.replace(g, translation=t, joints=q), hands=hand)
     assert r.grasp_reason[0] in ("slipped", "lost_contact")  # simulated despite its bad neighbours
     assert (r.reason[1:] == "invalid_input").all()
     assert set(np.unique(r.reason)) <= set(REASONS)
@@ -114,12 +116,12 @@ def test_diverging_simulation_is_unstable(box, hand, tmp_path, monkeypatch):
     absurd = get_protocol("dexgraspnet", kp=1e9, force_limit_scale=None, timestep=0.01, joint_limits="mjcf",
                           penetration_gate=None)
     q = torch.zeros(1, 22, dtype=torch.float64)
-    r = six_direction_test(box, _grasp([0.0, 0.0, 0.5], joints=q), protocol=absurd, hand=hand)
+    r = six_direction_test(box, _grasp([0.0, 0.0, 0.5], joints=q), protocol=absurd, hands=hand)
     assert (r.reason == "unstable").all(), r.reason
 
 
 def test_penetration_gate(box, hand):
-    r = six_direction_test(box, _grasp([0.0, 0.0, 0.0]), hand=hand)  # palm at the box centre
+    r = six_direction_test(box, _grasp([0.0, 0.0, 0.0]), hands=hand)  # palm at the box centre
     assert (r.reason == "penetration").all()
     assert r.penetration_m[0] > 0.005
 
@@ -128,9 +130,9 @@ def test_penetration_gate(box, hand):
 def test_scene_compiled_once_per_scale(box, hand):
     cache = SceneCache()
     g = GraspBatch.cat([_grasp([0.0, 0.0, 0.5], B=2, scale=1.0), _grasp([0.0, 0.0, 0.5], B=2, scale=1.2)])
-    six_direction_test(box, g, hand=hand, scenes=cache)
+    six_direction_test(box, g, hands=hand, scenes=cache)
     assert cache.compiles == 2
-    six_direction_test(box, g, hand=hand, scenes=cache)
+    six_direction_test(box, g, hands=hand, scenes=cache)
     assert cache.compiles == 2
 
 
@@ -159,6 +161,7 @@ def _few(g: GraspBatch, n: int) -> GraspBatch:
 
 def test_squeeze_moves_contacting_fingertips_into_object(mug, hand):
     obj, g = mug
+    hand = hand.for_points(1024)
     g = _few(g, 4).validate(clamp=True)
     tgt = squeeze_targets(hand, obj, g)
     tips = [hand.link_names.index(n) for n in hand.link_names if n.endswith("distal")]
@@ -172,7 +175,7 @@ def test_squeeze_moves_contacting_fingertips_into_object(mug, hand):
 
 def test_validated_grasps_mostly_hold(mug, hand):
     obj, g = mug
-    r = six_direction_test(obj, _few(g, 10), hand=hand)
+    r = six_direction_test(obj, _few(g, 10), hands=hand)
     assert r.success_any.mean() >= 0.8
     assert r.success_all.mean() >= 0.6
 
@@ -180,8 +183,8 @@ def test_validated_grasps_mostly_hold(mug, hand):
 def test_fast_path_matches_reference_loop(mug, hand):
     obj, g = mug
     few = _few(g, 3)
-    fast = six_direction_test(obj, few, hand=hand)
-    ref = six_direction_test(obj, few, hand=hand, reference=True)
+    fast = six_direction_test(obj, few, hands=hand)
+    ref = six_direction_test(obj, few, hands=hand, reference=True)
     agree = (fast.held == ref.held).mean()
     assert agree >= 0.9, (fast.reason, ref.reason)
     both = fast.held & ref.held
@@ -192,12 +195,14 @@ def test_fast_path_matches_reference_loop(mug, hand):
 def test_pool_matches_in_process(mug, hand):
     obj, g = mug
     few = _few(g, 4)
-    one = six_direction_test(obj, few, hand=hand)
-    two = six_direction_test(obj, few, hand=hand, workers=2)
-    assert (one.held == two.held).all()
-    np.testing.assert_allclose(one.displacement, two.displacement, equal_nan=True)
+    one = six_direction_test(obj, few, hands=hand)
     from sim_eval.physics.pool import HoldTestPool
 
+    with HoldTestPool(workers=2) as pool:
+        two = pool.run(obj, few)
+    assert (one.held == two.held).all()
+    np.testing.assert_allclose(one.displacement, two.displacement, equal_nan=True)
+    np.testing.assert_array_equal(one.penetration_m, two.penetration_m)
     with HoldTestPool(workers=2) as pool:  # overlapped prep: same results, in job order
-        a, b = pool.run_many([(obj, few[:2]), (obj, few)], hand=hand)
+        a, b = pool.run_many([(obj, few[:2]), (obj, few)])
     assert (b.held == one.held).all() and (a.held == one.held[:2]).all()

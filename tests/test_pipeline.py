@@ -7,7 +7,7 @@ import pytest
 import torch
 import trimesh
 
-from dgtr.data.build import build_dataset, write_dataset
+from dgtr.synthesis.build import build_dataset, write_dataset
 from dgtr.data.dexgraspnet import DatasetError, DexGraspNetDataset
 from dgtr.data.torch_dataset import GraspSetDataset, collate_grasp_sets
 from dgtr.objects.mesh import MeshError
@@ -138,7 +138,7 @@ def test_written_dataset_reads_back_with_splits_and_torch_dataset(tmp_path):
     assert m["splits"] == {"train": ["a"], "test": ["b"]}
     assert [o["n_validated"] for o in m["objects"]] == [3, 1]
     assert m["objects"][0]["failure_reasons"] == {"slipped": 2}
-    from dgtr.data.build import yield_by_kind
+    from dgtr.synthesis.build import yield_by_kind
 
     rows = {r["kind"]: r for r in yield_by_kind(m)}
     assert rows["box"]["synthesized"] == 5 and rows["box"]["validated"] == 3 and rows["box"]["yield_pct"] == 60.0

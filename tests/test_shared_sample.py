@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from dgtr.data.dexgraspnet import DexGraspNetDataset
-from dgtr.data.inspect import penetration_and_contacts
+from dgtr.data.inspection import penetration_and_contacts
 from dgtr.geometry.rotations import matrix_to_euler_xyz
 from scipy.spatial.transform import Rotation
 

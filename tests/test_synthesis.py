@@ -83,7 +83,7 @@ def test_hand_pose_packing_round_trip(box):
 
 
 def test_pruned_penetration_energy_is_exact(hand64, box):
-    from dgtr.synthesis.energy import _penetration_energy
+    from dgtr.hand.penetration import penetration_energy
 
     g = initialize_grasps(box, 6, 0.1, config=SynthesisConfig(), generator=torch.Generator().manual_seed(3))
     t = g.translation.clone()
@@ -98,7 +98,7 @@ def test_pruned_penetration_energy_is_exact(hand64, box):
 
     def pruned(x):
         T = hand64.link_poses(HandPose(x, g.scale).grasps())
-        return _penetration_energy(hand64, T, scaled.expand(6, -1, -1))
+        return penetration_energy(hand64, T, scaled.expand(6, -1, -1))
 
     a, b = full(x), pruned(x)
     assert torch.allclose(a, b) and (a[:3] > 0).any()
@@ -108,7 +108,7 @@ def test_pruned_penetration_energy_is_exact(hand64, box):
 
 
 def test_hand_in_object_energy_is_exact_sum_of_piece_depths(hand64, box):
-    from dgtr.synthesis.energy import _hand_in_object_energy
+    from dgtr.synthesis.energy import hand_in_object_energy
 
     g = initialize_grasps(box, 6, 0.1, config=SynthesisConfig(), generator=torch.Generator().manual_seed(3))
     x = HandPose.pack(g)
@@ -116,7 +116,7 @@ def test_hand_in_object_energy_is_exact_sum_of_piece_depths(hand64, box):
     x.requires_grad_(True)
     gg = HandPose(x, g.scale).grasps()
     T = hand64.link_poses(gg)
-    e = _hand_in_object_energy(hand64, box, T, gg.scale)
+    e = hand_in_object_energy(hand64, box, T, gg.scale)
     dense = box.piece_depth(hand64.surface_points(T), gg.scale[:, None]).sum(-1)  # every point, differentiable
     assert (dense > 0).sum() >= 3 and torch.allclose(e, dense)
     (ga,) = torch.autograd.grad(e.sum(), x, retain_graph=True)

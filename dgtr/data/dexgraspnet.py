@@ -34,7 +34,7 @@ class DexGraspNetDataset:
     """A DexGraspNet-layout folder. ``codes`` are the objects that have a grasp file.
 
     ``split``: keep only the objects that ``root/manifest.json`` lists under
-    ``splits[split]`` (datasets built by :mod:`dgtr.data.build`, e.g. the mini benchmark).
+    ``splits[split]`` (datasets built by :mod:`dgtr.synthesis.build`, e.g. the mini benchmark).
     """
 
     root: Path

@@ -5,11 +5,10 @@ directions, palm 3 cm from the surface, fingers half closed. It exists so that t
 quickstart runs where no real data is present; the bundled mini benchmark ([data]
 issue) replaces it.
 
-    python -m dgtr.data.fixture OUT_DIR
+    bench fixture OUT_DIR
 """
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import numpy as np
@@ -55,19 +54,3 @@ def make_fixture(root: str | Path, *, grasps_per_object: int = 16, seed: int = 0
         g = GraspBatch(t, R, joints.expand(n, 22).clone(), torch.as_tensor(scale))
         write_grasps(root, code, g)
     return root
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m dgtr.data.fixture", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("out", type=Path, help="folder to write (DexGraspNet layout)")
-    p.add_argument("--grasps-per-object", type=int, default=16)
-    p.add_argument("--seed", type=int, default=0)
-    a = p.parse_args(argv)
-    make_fixture(a.out, grasps_per_object=a.grasps_per_object, seed=a.seed)
-    print(f"wrote fixture dataset to {a.out}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -16,16 +16,13 @@ padding grasps to the largest ``G`` with a ``grasp_mask``.
 """
 from __future__ import annotations
 
-from collections import defaultdict
-
 import numpy as np
 import torch
 
 from dgtr.data.dexgraspnet import DexGraspNetDataset
+from dgtr.grasp import group_by_scale
 
 __all__ = ["GraspSetDataset", "collate_grasp_sets"]
-
-_SCALE_DECIMALS = 6
 
 
 class GraspSetDataset(torch.utils.data.Dataset):
@@ -39,7 +36,7 @@ class GraspSetDataset(torch.utils.data.Dataset):
 
     def __init__(self, dataset, *, n_points: int = 4096, seed: int = 0, dtype: torch.dtype = torch.float32):
         if not isinstance(dataset, DexGraspNetDataset):
-            from bench.run import open_dataset
+            from dgtr.data.specs import open_dataset
 
             dataset = open_dataset(str(dataset))
         if n_points < 1:
@@ -50,11 +47,8 @@ class GraspSetDataset(torch.utils.data.Dataset):
         for code in dataset.codes:
             g = dataset.grasps(code, dtype=torch.float64)
             self._grasps[code] = g
-            groups = defaultdict(list)
-            for i, s in enumerate(g.scale.tolist()):
-                groups[round(s, _SCALE_DECIMALS)].append(i)
-            for s in sorted(groups):
-                self.items.append((code, s, np.asarray(groups[s])))
+            for s, idx in group_by_scale(g.scale).items():
+                self.items.append((code, s, idx))
         if not self.items:
             raise ValueError(f"{dataset.root}: no grasps to train on")
         self._points: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}

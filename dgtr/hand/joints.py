@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 
 __all__ = ["JOINT_NAMES", "NUM_JOINTS", "JOINT_LOWER", "JOINT_UPPER", "joint_limits",
-           "normalize_joints", "denormalize_joints"]
+           "clamp_joints", "normalize_joints", "denormalize_joints"]
 
 _FINGERS = ("FF", "MF", "RF")
 JOINT_NAMES: tuple[str, ...] = tuple(
@@ -36,6 +36,15 @@ def joint_limits(*, dtype: torch.dtype = torch.float32,
     """``(lower, upper)``, each ``(22,)`` radians, in :data:`JOINT_NAMES` order."""
     return (torch.tensor(JOINT_LOWER, dtype=dtype, device=device),
             torch.tensor(JOINT_UPPER, dtype=dtype, device=device))
+
+
+def clamp_joints(joints: torch.Tensor) -> torch.Tensor:
+    """``joints (..., 22)`` radians -> the same shape, clamped into :func:`joint_limits`.
+
+    The one joint clamp of the project (grasp validation, the judge's squeeze, the
+    synthesis initialisation)."""
+    lo, hi = joint_limits(dtype=joints.dtype, device=joints.device)
+    return torch.maximum(torch.minimum(joints, hi), lo)
 
 
 def normalize_joints(joints: torch.Tensor) -> torch.Tensor:

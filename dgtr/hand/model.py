@@ -253,6 +253,25 @@ class HandModel:
         out = sd.new_full(sd.shape[:2] + (self.num_links,), -torch.inf)
         return out.scatter_reduce(2, self.geom_link.expand(sd.shape), sd, reduce="amax")
 
+    def deepest_per_link(self, values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per link, the surface point with the largest value (e.g. the object's signed
+        distance, positive inside: the point deepest in, or nearest to, the object).
+
+        Args:
+            values: ``(B, N)`` one value per hand surface point (``-inf`` = unknown).
+        Returns:
+            ``index (B, L)`` long into the ``N`` points (the first maximum; a link
+            whose values are all ``-inf`` gets its first point) and ``value (B, L)``.
+        """
+        B, N = values.shape
+        link = self.surface_link.to(values.device).expand(B, N)  # (B, N)
+        best = values.new_full((B, self.num_links), -torch.inf).scatter_reduce(1, link, values, reduce="amax")
+        is_best = values == best.gather(1, link)  # (B, N)
+        order = torch.arange(N, device=values.device).expand(B, N)
+        first = torch.full((B, self.num_links), N, device=values.device, dtype=torch.long).scatter_reduce(
+            1, link, torch.where(is_best, order, N), reduce="amin")  # (B, L)
+        return first.clamp_max(N - 1), best
+
     def self_penetration_energy(self, T_obj_link: torch.Tensor) -> torch.Tensor:
         """``(B,)``: ``sum relu(0.02 - |k_i - k_j|)`` over counted keypoint pairs (each pair once)."""
         k = self.penetration_keypoints(T_obj_link)  # (B, K, 3)

@@ -11,7 +11,7 @@ candidates (indices ``contact_idx (B, 4)``):
   ``|| c^T G ||^2`` with ``G_i = [I ; [x_i]_x]``.
 - ``E_dis = sum_i |sd_obj(x_i)|``: contacts on the surface.
 - ``E_pen = sum_p relu(sd_hand(p))`` over object surface points ``p``: the object
-  inside the hand (metres, summed).
+  inside the hand (metres, summed; :func:`dgtr.hand.penetration.penetration_energy`).
 - ``E_hpen = sum_q depth_obj(q)`` over the hand's 1,024 surface points ``q``: the hand
   inside the object, depth into the deepest convex piece
   (:meth:`ObjectModel.piece_depth`). **Not in DexGraspNet**: its ``E_pen`` samples the
@@ -30,8 +30,10 @@ import torch
 
 from dgtr.geometry.rotations import rot6d_to_matrix
 from dgtr.grasp import GraspBatch
+from dgtr.hand.penetration import penetration_energy, sum_inside
 
-__all__ = ["WEIGHTS", "DEXGRASPNET_WEIGHTS", "HandPose", "grasp_energy", "force_closure_energy"]
+__all__ = ["WEIGHTS", "DEXGRASPNET_WEIGHTS", "HandPose", "grasp_energy", "force_closure_energy",
+           "hand_in_object_energy"]
 
 DEXGRASPNET_WEIGHTS = {"E_fc": 1.0, "E_dis": 100.0, "E_pen": 100.0, "E_hpen": 0.0, "E_spen": 10.0,
                        "E_joints": 1.0}
@@ -63,32 +65,9 @@ def force_closure_energy(x: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
     return (wrench ** 2).sum(-1)
 
 
-def _sum_inside(depth: torch.Tensor, exact, anchor: torch.Tensor) -> torch.Tensor:
-    """Exact, differentiable ``sum relu(depth)`` when only a few points are inside.
-
-    ``depth (B, N)`` comes from a gradient-free pass over every point; ``exact(idx)``
-    recomputes, with gradients, the depth ``(B, k)`` of points ``idx (B, k)`` -- the
-    ``k`` deepest per hand, ``k`` = the most inside any hand (the padding has
-    ``relu = 0``). ``anchor`` keeps the graph connected when nothing is inside.
-    """
-    k = int((depth > 0).sum(-1).max())
-    if k == 0:
-        return anchor.new_zeros(depth.shape[0]) + 0 * anchor.sum()
-    return exact(depth.topk(k, dim=1).indices).clamp_min(0).sum(-1)
-
-
-def _penetration_energy(hand, T: torch.Tensor, pts: torch.Tensor) -> torch.Tensor:
-    """``sum_p relu(sd_hand(p))`` for ``pts (B, P, 3)``, exact value and gradient
-    (:func:`_sum_inside`)."""
-    with torch.no_grad():
-        sd_all = hand.signed_distance(T.detach(), pts.detach())  # (B, P)
-    return _sum_inside(sd_all, lambda idx: hand.signed_distance(T, pts.gather(1, idx[..., None].expand(-1, -1, 3))),
-                       T)
-
-
-def _hand_in_object_energy(hand, obj, T: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
-    """``sum_q depth_obj(q)`` over the hand's surface points, exact value and gradient
-    (:func:`_sum_inside`; the gradient-free pass tests against the object's planes only
+def hand_in_object_energy(hand, obj, T: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
+    """``(B,)``: ``sum_q depth_obj(q)`` over the hand's surface points, exact value and gradient
+    (:func:`~dgtr.hand.penetration.sum_inside`; the gradient-free pass tests against the object's planes only
     the points within its bounding sphere)."""
     with torch.no_grad():
         q = hand.surface_points(T.detach()).to(obj.dtype)  # (B, N, 3)
@@ -98,7 +77,7 @@ def _hand_in_object_energy(hand, obj, T: torch.Tensor, scale: torch.Tensor) -> t
         if near.any():
             depth[near] = obj.piece_depth(q[near], s[near])
     s_obj = scale[:, None].to(obj.dtype)
-    return _sum_inside(depth, lambda idx: obj.piece_depth(hand.surface_points(T, idx).to(obj.dtype), s_obj)
+    return sum_inside(depth, lambda idx: obj.piece_depth(hand.surface_points(T, idx).to(obj.dtype), s_obj)
                        .to(T.dtype), T)
 
 
@@ -128,8 +107,8 @@ def grasp_energy(hand, obj, grasps: GraspBatch, contact_idx: torch.Tensor, objec
     terms = {
         "E_fc": force_closure_energy(x, n),
         "E_dis": sd.abs().sum(-1),
-        "E_pen": _penetration_energy(hand, T, pts),
-        "E_hpen": (_hand_in_object_energy(hand, obj, T, grasps.scale) if weights["E_hpen"]
+        "E_pen": penetration_energy(hand, T, pts),
+        "E_hpen": (hand_in_object_energy(hand, obj, T, grasps.scale) if weights["E_hpen"]
                    else x.new_zeros(len(x))),
         "E_spen": hand.self_penetration_energy(T),
         "E_joints": hand.joint_limit_energy(grasps.joints),

@@ -34,7 +34,7 @@ import torch
 
 from dgtr.geometry.rotations import axis_angle_to_matrix
 from dgtr.grasp import GraspBatch
-from dgtr.hand.joints import joint_limits
+from dgtr.hand.joints import clamp_joints, joint_limits
 from dgtr.synthesis.energy import WEIGHTS, HandPose, grasp_energy
 
 __all__ = ["SynthesisConfig", "initialize_grasps", "synthesize", "GRASP_CENTRE_PALM", "RELAXED_FRACTION"]
@@ -96,7 +96,7 @@ def initialize_grasps(obj, n: int, scale: float, *, config: SynthesisConfig, gen
     lo, hi = joint_limits(dtype=dtype)
     mean = lo + RELAXED_FRACTION * (hi - lo)
     q = mean + config.joint_sigma * (hi - lo) * torch.randn(n, 22, generator=generator, dtype=dtype)
-    q = torch.maximum(torch.minimum(q, hi), lo)  # truncated to the limits
+    q = clamp_joints(q)  # truncated to the limits
     return GraspBatch(t, R, q, torch.full((n,), float(scale), dtype=dtype))
 
 

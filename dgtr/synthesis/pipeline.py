@@ -7,7 +7,7 @@ Per object (an :class:`ObjectJob`: code, mesh source, scale, split):
 2. in rounds of ``hands_per_round`` hands: initialise, optimise
    (:func:`~dgtr.synthesis.optimizer.synthesize`), validate every hand with the judge's
    six-direction test and penetration gate
-   (:func:`~sim_eval.physics.hold_test.six_direction_test`), until ``target`` grasps
+   (:func:`~sim_eval.physics.hold.six_direction_test`), until ``target`` grasps
    hold in all six directions or ``max_rounds`` rounds are spent;
 3. save everything (every hand's pose, energy terms, per-direction outcome and
    penetration, the round's median energy curve, timings, the convex pieces) to
@@ -111,7 +111,7 @@ def synthesize_object(job: ObjectJob, settings: BuildSettings, *, hand=None, pie
     from dgtr.objects.model import ObjectModel
     from dgtr.objects.sources import convex_pieces, load_source
     from dgtr.synthesis.optimizer import initialize_grasps, synthesize
-    from sim_eval.physics.hold_test import SceneCache, six_direction_test
+    from sim_eval.physics.hold import JudgeHands, SceneCache, six_direction_test
 
     if pieces is None:
         pieces = convex_pieces(load_source(job.source), name=f"{job.code} ({job.source})",
@@ -119,7 +119,7 @@ def synthesize_object(job: ObjectJob, settings: BuildSettings, *, hand=None, pie
     device = "cuda" if torch.cuda.is_available() else "cpu"
     obj = ObjectModel(pieces, name=job.code, dtype=torch.float32, device=device)
     hand = hand or HandModel(dtype=torch.float32, device=device)
-    judge_hand = HandModel(dtype=torch.float64)
+    judge_hands = JudgeHands()
     judge_obj = obj if device == "cpu" else ObjectModel(pieces, name=job.code, dtype=torch.float32)
     scenes = SceneCache()  # the object's MuJoCo scene, compiled once for all rounds
     cfg = settings.synthesis
@@ -133,7 +133,7 @@ def synthesize_object(job: ObjectJob, settings: BuildSettings, *, hand=None, pie
         grasps, terms, curve = synthesize(hand, obj, init, config=cfg, generator=gen)
         t1 = time.perf_counter()
         g64 = grasps.to(device="cpu", dtype=torch.float64)
-        result = six_direction_test(judge_obj, g64, protocol=settings.protocol, hand=judge_hand, scenes=scenes)
+        result = six_direction_test(judge_obj, g64, protocol=settings.protocol, hands=judge_hands, scenes=scenes)
         t_syn, t_judge = t_syn + t1 - t0, t_judge + time.perf_counter() - t1
         terms = {k: v.cpu() for k, v in terms.items()}
         rounds.append(dict(translation=g64.translation.numpy(), rotation=g64.rotation.numpy(),
@@ -243,7 +243,7 @@ def run_jobs(jobs: Iterable[ObjectJob], work: str | Path, settings: BuildSetting
             raise SettingsMismatch(f"{work}: made with other synthesis settings (digest {theirs.get('digest')} "
                                    f"!= {mine['digest']}); use another work folder")
     else:
-        from sim_eval.provenance import git_commit
+        from dgtr.provenance import git_commit
 
         stamp.write_text(json.dumps(dict(mine, git_commit=git_commit(), started=time.strftime("%Y-%m-%dT%H:%M:%S%z")),
                                     indent=2))

@@ -13,7 +13,8 @@ import time
 
 import torch
 
-from dgtr.synthesis.energy import HandPose, _hand_in_object_energy, _penetration_energy, force_closure_energy
+from dgtr.hand.penetration import penetration_energy
+from dgtr.synthesis.energy import HandPose, force_closure_energy, hand_in_object_energy
 from dgtr.synthesis.optimizer import SynthesisConfig, initialize_grasps, synthesize
 
 __all__ = ["profile_synthesis"]
@@ -36,7 +37,7 @@ def profile_synthesis(source: str = "procedural:mug:0", *, scale: float = 0.1, n
     from dgtr.hand.model import HandModel
     from dgtr.objects.model import ObjectModel
     from dgtr.objects.sources import convex_pieces, load_source
-    from sim_eval.physics.hold_test import six_direction_test
+    from sim_eval.physics.hold import JudgeHands, six_direction_test
 
     pieces = convex_pieces(load_source(source), name=source, max_convex_hull=max_convex_hull)
     obj = ObjectModel(pieces, dtype=torch.float32)
@@ -67,8 +68,8 @@ def profile_synthesis(source: str = "procedural:mug:0", *, scale: float = 0.1, n
     parts = {
         "forward kinematics": lambda x, T: T.sum(),
         "E_fc + E_dis (object nearest point of 4 contacts)": contacts,
-        "E_pen (object points inside the hand)": lambda x, T: _penetration_energy(hand, T, P),
-        "E_hpen (hand points inside the object)": lambda x, T: _hand_in_object_energy(hand, obj, T, s),
+        "E_pen (object points inside the hand)": lambda x, T: penetration_energy(hand, T, P),
+        "E_hpen (hand points inside the object)": lambda x, T: hand_in_object_energy(hand, obj, T, s),
         "E_spen (self-penetration)": lambda x, T: hand.self_penetration_energy(T),
     }
     raw = {k: _time(part(f), repeats) for k, f in parts.items()}
@@ -99,10 +100,10 @@ def steps_study(sources: list[str], steps: list[int], *, scale: float = 0.1, n_h
     from dgtr.hand.model import HandModel
     from dgtr.objects.model import ObjectModel
     from dgtr.objects.sources import convex_pieces, load_source
-    from sim_eval.physics.hold_test import six_direction_test
+    from sim_eval.physics.hold import JudgeHands, six_direction_test
 
     hand = HandModel(dtype=torch.float32)
-    judge_hand = HandModel(dtype=torch.float64)
+    judge_hands = JudgeHands()
     base = SynthesisConfig() if weights is None else SynthesisConfig(weights=tuple(weights.items()))
     rows = []
     for src in sources:
@@ -117,7 +118,7 @@ def steps_study(sources: list[str], steps: list[int], *, scale: float = 0.1, n_h
             t0 = time.perf_counter()
             grasps, terms, curve = synthesize(hand, obj, init, config=cfg, generator=gen)
             t1 = time.perf_counter()
-            res = six_direction_test(obj, grasps.to(dtype=torch.float64), protocol="dexgraspnet", hand=judge_hand)
+            res = six_direction_test(obj, grasps.to(dtype=torch.float64), protocol="dexgraspnet", hands=judge_hands)
             t2 = time.perf_counter()
             med = np.median(curve, axis=1)
             rows.append(dict(object=src, n_steps=n, hands=n_hands, E_hpen_weight=dict(cfg.weights)["E_hpen"],

@@ -1,8 +1,18 @@
-"""Pen and the ratios built on it (DGTR's protocol).
+"""Pen and the ratios built on it (DGTR's protocol), and the judge's object point set.
 
-- **Pen**: the maximum penetration depth of 4,096 object surface points (farthest-point
-  sampled) into the hand, per grasp, in cm (0 if no point is inside the hand).
-- **eta_np**: % of grasps with Pen < 0.5 cm.
+- **The object point set** (:func:`penetration_points`): 4,096 farthest-point samples
+  of the object's surface (from 8x as many area-uniform samples, seed
+  :data:`PEN_SEED`), normalised object, scaled per grasp. One set per object for every
+  method and every run: the start-penetration gate of the hold test and Pen both use
+  it, through one kernel (:func:`dgtr.hand.penetration.object_penetration`), so a
+  grasp has one penetration number. Its seed is fixed (a metric must not move with
+  ``--seed``) and differs from the observation clouds' (``--seed``, default 0, also
+  :class:`~dgtr.data.torch_dataset.GraspSetDataset`'s default): a method that clears the
+  points it was shown is still measured on points it was not shown.
+- **Pen**: that maximum penetration depth of the object points into the hand, per
+  grasp, in cm (0 if no point is inside the hand). The hold test computes it as
+  ``HoldResult.penetration_m``; :func:`pen_cm` converts.
+- **eta_np**: % of grasps with Pen < 0.5 cm (the gate's 5 mm).
 - **eta_tb**: % of grasps with Q1 > 0 (torque balance; see :mod:`sim_eval.metrics.q1`).
 """
 from __future__ import annotations
@@ -10,26 +20,39 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from dgtr.data.inspect import penetration_and_contacts
+from dgtr.hand.penetration import object_penetration
 
-__all__ = ["penetration_cm", "eta_np", "eta_tb", "PEN_POINTS", "NON_PENETRATION_CM"]
+__all__ = ["penetration_points", "penetration_cm", "pen_cm", "eta_np", "eta_tb", "PEN_POINTS", "PEN_SEED",
+           "NON_PENETRATION_CM"]
 
 PEN_POINTS = 4096
+PEN_SEED = 7919
 NON_PENETRATION_CM = 0.5
 
 
-def penetration_cm(hand, obj, grasps, *, object_points: torch.Tensor | None = None) -> np.ndarray:
-    """``(B,)`` Pen in cm. ``object_points (P, 3)``: normalised surface points (default: 4,096 FPS)."""
-    if object_points is None:
-        object_points, _ = obj.surface_points(PEN_POINTS)
-    pen_m, _ = penetration_and_contacts(hand, grasps, object_points)
-    return pen_m.double().cpu().numpy() * 100.0
+def penetration_points(obj, n: int = PEN_POINTS) -> torch.Tensor:
+    """``(n, 3)`` float64 points of the normalised object (see the module doc); cached
+    by the object (:meth:`ObjectModel.surface_points`)."""
+    return obj.surface_points(n, seed=PEN_SEED)[0].to(torch.float64)
 
 
-def eta_np(pen_cm: np.ndarray) -> float:
-    """% of grasps with Pen < 0.5 cm."""
-    pen_cm = np.asarray(pen_cm)
-    return float(100.0 * (pen_cm < NON_PENETRATION_CM).mean()) if len(pen_cm) else float("nan")
+def pen_cm(penetration_m: np.ndarray) -> np.ndarray:
+    """The kernel's signed depth ``(B,)`` in m -> Pen ``(B,)`` in cm (clamped at 0; NaN
+    stays NaN: an invalid grasp has no Pen)."""
+    return np.maximum(np.asarray(penetration_m, dtype=np.float64), 0.0) * 100.0
+
+
+def penetration_cm(hand, obj, grasps, *, n_points: int = PEN_POINTS) -> np.ndarray:
+    """``(B,)`` Pen in cm of finite grasps, standalone (the hold test reports the same
+    number as ``penetration_m``)."""
+    pen_m = object_penetration(hand, grasps, penetration_points(obj, n_points))
+    return pen_cm(pen_m.double().cpu().numpy())
+
+
+def eta_np(pen: np.ndarray) -> float:
+    """% of grasps with Pen < 0.5 cm (``pen`` in cm; NaN counts as penetrating)."""
+    pen = np.asarray(pen, dtype=np.float64)
+    return float(100.0 * (np.nan_to_num(pen, nan=np.inf) < NON_PENETRATION_CM).mean()) if len(pen) else float("nan")
 
 
 def eta_tb(q1: np.ndarray) -> float:

@@ -77,13 +77,8 @@ def grasp_contacts(hand, obj, grasps, *, threshold: float = CONTACT_THRESHOLD, c
                     sd[need] = obj.signed_distance(pq[need], scale.expand_as(ub)[need])
                     known |= need
             # per link: the deepest (largest signed distance) surface point
-            best = sd.new_full((b, L), -torch.inf).scatter_reduce(1, link, sd, reduce="amax")  # (b, L)
-            is_best = known & (sd == best.gather(1, link))
-            # index of the (first) best point of each link
-            cand = torch.where(is_best, torch.arange(N, device=sd.device).expand(b, N), N)
-            first = torch.full((b, L), N, device=sd.device, dtype=torch.long).scatter_reduce(
-                1, link, cand, reduce="amin")  # (b, L)
-            sel = p.gather(1, first.clamp_max(N - 1)[..., None].expand(b, L, 3))  # (b, L, 3)
+            first, best = hand.deepest_per_link(sd)  # (b, L)
+            sel = p.gather(1, first[..., None].expand(b, L, 3))  # (b, L, 3)
             _, c, n = obj.closest(sel.to(obj.dtype), g.scale[:, None, None].to(obj.dtype).squeeze(-1))
             pts.append(c.double().cpu().numpy())
             nrm.append(n.double().cpu().numpy())

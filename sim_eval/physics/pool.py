@@ -7,7 +7,7 @@
 
 The parent does the torch work (input checks, penetration gate, squeeze targets --
 batched, cheap); workers only simulate. Workers are started with ``spawn`` (no torch
-state forked into them) and keep a :class:`~sim_eval.physics.hold_test.SceneCache` for
+state forked into them) and keep a :class:`~sim_eval.physics.hold.SceneCache` for
 their lifetime. Grasps go out in chunks of ``chunk`` grasps of one scale; a worker that
 raises propagates its exception (one bad grasp never raises -- see ``simulate.py`` --
 so an exception here is a real bug).
@@ -23,15 +23,15 @@ from typing import Iterable, Iterator
 import numpy as np
 import torch
 
-from dgtr.grasp import GraspBatch
-from dgtr.hand.model import HandModel
-from sim_eval.physics.hold_test import (HoldResult, PreparedGrasps, SceneCache, object_key,
-                                        prepare_grasps, resolve_protocol, scale_groups,
-                                        simulate_prepared)
+from dgtr.grasp import GraspBatch, group_by_scale
+from sim_eval.physics.hold import (HoldResult, JudgeHands, PreparedGrasps, SceneCache, object_key,
+                                   prepare_grasps, resolve_protocol, simulate_prepared)
 from sim_eval.physics.protocol import Protocol
 
 __all__ = ["HoldTestPool"]
 
+# A worker process's own scene cache (set by the pool's initializer, one per process,
+# never shared): the parent never touches it.
 _CACHE: SceneCache | None = None
 
 
@@ -77,7 +77,7 @@ class HoldTestPool:
             raise ValueError(f"chunk: expected >= 1, got {chunk}")
         self.workers, self.chunk = n, chunk
         self._ex: cf.ProcessPoolExecutor | None = None
-        self._hand: HandModel | None = None
+        self._hands = JudgeHands()
 
     def __enter__(self) -> "HoldTestPool":
         self._ex = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"),
@@ -93,13 +93,13 @@ class HoldTestPool:
             self._ex = None
 
     def run(self, obj, grasps: GraspBatch, *, protocol: Protocol | str | None = None,
-            hand: HandModel | None = None, reference: bool = False) -> HoldResult:
-        """Same contract as :func:`~sim_eval.physics.hold_test.six_direction_test`."""
-        return self._collect(*self._submit(obj, grasps, protocol=protocol, hand=hand, reference=reference))
+            reference: bool = False) -> HoldResult:
+        """Same contract as :func:`~sim_eval.physics.hold.six_direction_test` (the pool
+        owns its :class:`JudgeHands`)."""
+        return self._collect(*self._submit(obj, grasps, protocol=protocol, reference=reference))
 
     def run_many(self, jobs: Iterable[tuple[object, GraspBatch]], *,
-                 protocol: Protocol | str | None = None, hand: HandModel | None = None,
-                 reference: bool = False) -> Iterator[HoldResult]:
+                 protocol: Protocol | str | None = None, reference: bool = False) -> Iterator[HoldResult]:
         """:meth:`run` for each ``(obj, grasps)`` of ``jobs``, yielded in order, with the
         parent's serial preparation (gate + squeeze) of job ``k + 1`` overlapping the
         workers' simulation of job ``k``. Results equal :meth:`run`'s; a result's
@@ -107,30 +107,25 @@ class HoldTestPool:
         """
         pending = None
         for obj, grasps in jobs:
-            submitted = self._submit(obj, grasps, protocol=protocol, hand=hand, reference=reference)
+            submitted = self._submit(obj, grasps, protocol=protocol, reference=reference)
             if pending is not None:
                 yield self._collect(*pending)
             pending = submitted
         if pending is not None:
             yield self._collect(*pending)
 
-    def _submit(self, obj, grasps: GraspBatch, *, protocol, hand, reference
+    def _submit(self, obj, grasps: GraspBatch, *, protocol, reference
                 ) -> tuple[HoldResult, list[cf.Future], float]:
         """Prepare in the parent and queue the simulations; returns (partial result, futures, t0)."""
         if self._ex is None:
             raise RuntimeError("HoldTestPool: use it as a context manager (`with HoldTestPool() as pool:`)")
         t0 = time.perf_counter()
         protocol = resolve_protocol(protocol)
-        if hand is None:
-            self._hand = self._hand or HandModel(dtype=torch.float64)
-            hand = self._hand
-        prep = prepare_grasps(obj, grasps, protocol=protocol, hand=hand)
-        result = HoldResult.empty(len(grasps), protocol)
-        result.penetration_m[:] = prep.penetration_m
-        result.reason[:] = prep.reason[:, None]
+        prep = prepare_grasps(obj, grasps, protocol=protocol, hands=self._hands)
+        result = HoldResult.from_prepared(prep, protocol)
         key, pieces, pdict = object_key(obj), _Pieces(obj), protocol.to_dict()
         futures = []
-        for scale, idx in scale_groups(prep.scale, np.flatnonzero(prep.to_simulate)).items():
+        for scale, idx in group_by_scale(prep.scale, np.flatnonzero(prep.to_simulate)).items():
             for s in range(0, len(idx), self.chunk):
                 futures.append(self._ex.submit(_work, key, pieces, scale, pdict, prep,
                                                idx[s:s + self.chunk], reference))

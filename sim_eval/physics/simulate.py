@@ -65,7 +65,7 @@ def _finite(d: mujoco.MjData) -> bool:
     return bool(np.isfinite(d.qpos).all() and np.isfinite(d.qvel).all())
 
 
-def _reset(scene: HoldScene, start_joints, ctrl, R_palm_obj, t_palm_obj) -> None:
+def reset_scene(scene: HoldScene, start_joints, ctrl, R_palm_obj, t_palm_obj) -> None:
     m, d = scene.model, scene.data
     mujoco.mj_resetData(m, d)
     d.qpos[scene.hand_qpos_adr] = start_joints
@@ -94,7 +94,7 @@ def _settle(scene: HoldScene, *, start_joints, target_joints, ramp, R_palm_obj, 
     p = scene.protocol
     m, d = scene.model, scene.data
     first = ramp[0] if ramp is not None else target_joints
-    _reset(scene, start_joints, first, R_palm_obj, t_palm_obj)
+    reset_scene(scene, start_joints, first, R_palm_obj, t_palm_obj)
     w0 = _warning_count(d)
     done = 0
     while done < p.settle_steps:

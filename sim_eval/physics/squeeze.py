@@ -29,18 +29,10 @@ from __future__ import annotations
 import torch
 
 from dgtr.grasp import GraspBatch
-from dgtr.hand.joints import joint_limits
+from dgtr.hand.joints import clamp_joints
 from dgtr.hand.model import HandModel
 
-__all__ = ["squeeze_targets", "pregrasp_squeeze_joints", "clamp_joints"]
-
-
-
-
-def clamp_joints(joints: torch.Tensor) -> torch.Tensor:
-    """``joints (B, 22)`` -> ``(B, 22)`` clamped into the MJCF limits."""
-    lo, hi = joint_limits(dtype=joints.dtype, device=joints.device)
-    return torch.maximum(torch.minimum(joints, hi), lo)
+__all__ = ["squeeze_targets", "pregrasp_squeeze_joints"]
 
 
 def squeeze_targets(hand: HandModel, obj, grasps: GraspBatch, *, threshold: float = 0.001,
@@ -76,12 +68,7 @@ def squeeze_targets(hand: HandModel, obj, grasps: GraspBatch, *, threshold: floa
         sd[near] = sd_near.to(hand.dtype)
         normal[near] = n_near.to(hand.dtype)
     L = hand.num_links
-    link = hand.surface_link.to(p_obj.device)  # (N,)
-    # per link: index of the point with the largest signed distance
-    masked = torch.where(link[None, :, None] == torch.arange(L, device=link.device)[None, None],
-                         sd.detach()[..., None], torch.full_like(sd.detach()[..., None], -torch.inf))  # (B, N, L)
-    best = masked.argmax(dim=1)  # (B, L)
-    best_sd = masked.gather(1, best[:, None]).squeeze(1)  # (B, L)
+    best, best_sd = hand.deepest_per_link(sd)  # (B, L): the point of the largest signed distance
     admitted = best_sd > -threshold  # (B, L)
     p = p_obj.gather(1, best[..., None].expand(B, L, 3))  # (B, L, 3)
     n = normal.detach().gather(1, best[..., None].expand(B, L, 3))  # (B, L, 3)

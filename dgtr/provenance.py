@@ -1,14 +1,12 @@
-"""What a results file records about where it came from: git commit, package versions,
-and the ``--set FIELD=VALUE`` parser shared by every command that takes protocol overrides."""
+"""What a results file records about where it came from: git commit and package versions."""
 from __future__ import annotations
 
-import ast
 import importlib.metadata as md
 import platform
 import subprocess
 from pathlib import Path
 
-__all__ = ["git_commit", "package_versions", "parse_overrides"]
+__all__ = ["git_commit", "package_versions"]
 
 _PACKAGES = ("torch", "mujoco", "numpy", "scipy", "trimesh", "pytorch_kinematics", "dgtr-bench")
 
@@ -35,19 +33,4 @@ def package_versions() -> dict[str, str]:
             out[pkg] = md.version(pkg)
         except md.PackageNotFoundError:
             out[pkg] = "absent"
-    return out
-
-
-def parse_overrides(items: list[str]) -> dict:
-    """``["kp=1000", "cone=pyramidal"]`` -> ``{"kp": 1000, "cone": "pyramidal"}``: values are
-    Python literals where they parse, bare strings otherwise."""
-    out = {}
-    for item in items:
-        key, eq, value = item.partition("=")
-        if not eq or not key:
-            raise ValueError(f"--set {item!r}: expected FIELD=VALUE")
-        try:
-            out[key] = ast.literal_eval(value)
-        except (ValueError, SyntaxError):
-            out[key] = value
     return out

@@ -15,6 +15,7 @@ import torch
 
 from dgtr.data.dexgraspnet import DexGraspNetDataset
 from dgtr.grasp import GraspBatch
+from dgtr.hand.penetration import object_penetration
 
 __all__ = ["ObjectReport", "inspect_dataset", "penetration_and_contacts", "CONTACT_DISTANCE"]
 
@@ -34,7 +35,8 @@ class ObjectReport:
 def penetration_and_contacts(hand, grasps: GraspBatch, object_points: torch.Tensor, *,
                              chunk: int = 64) -> tuple[torch.Tensor, torch.Tensor]:
     """Per grasp: max penetration of object surface points into the hand (m, >= 0) and the
-    number of hand links within :data:`CONTACT_DISTANCE` of those points.
+    number of hand links within :data:`CONTACT_DISTANCE` of those points (both from the
+    one kernel, :func:`dgtr.hand.penetration.object_penetration`).
 
     Args:
         hand: :class:`~dgtr.hand.model.HandModel`.
@@ -43,16 +45,8 @@ def penetration_and_contacts(hand, grasps: GraspBatch, object_points: torch.Tens
     Returns:
         ``pen (B,)``, ``links (B,)`` int.
     """
-    pens, links = [], []
-    with torch.no_grad():
-        for i in range(0, len(grasps), chunk):
-            g = grasps[i:i + chunk].to(device=hand.device, dtype=hand.dtype)
-            T = hand.link_poses(g)
-            p = object_points.to(hand.device, hand.dtype)[None] * g.scale[:, None, None]  # (b, P, 3)
-            sd = hand.signed_distance(T, p, per_link=True)  # (b, P, L)
-            pens.append(sd.amax(dim=(1, 2)).clamp_min(0))
-            links.append((sd.amax(dim=1) > -CONTACT_DISTANCE).sum(-1))
-    return torch.cat(pens), torch.cat(links)
+    per_link = object_penetration(hand, grasps, object_points, per_link=True, chunk=chunk)  # (B, L)
+    return per_link.amax(dim=1).clamp_min(0), (per_link > -CONTACT_DISTANCE).sum(-1)
 
 
 def inspect_dataset(path, *, grasps: bool = False, n_points: int = 4096, progress=None) -> list[ObjectReport]:

@@ -10,37 +10,43 @@ Pipeline, per call:
    Joints are clamped into the MJCF limits for simulation unless
    ``protocol.joint_limits == "none"`` (about half of DexGraspNet's grasps are outside
    them; DexGraspNet did not clamp).
-2. Penetration gate (torch, batched): ``max`` over ``penetration_points`` object surface
-   points of the hand's signed distance; deeper than ``protocol.penetration_gate`` ->
-   ``"penetration"``, no simulation.
+2. Penetration gate (torch, batched): Pen's kernel and point set
+   (:func:`dgtr.hand.penetration.object_penetration` on
+   :func:`sim_eval.metrics.penetration.penetration_points`, ``protocol.penetration_points``
+   of them), so the gate and Pen are one number, ``HoldResult.penetration_m``; deeper
+   than ``protocol.penetration_gate`` -> ``"penetration"``, no simulation.
 3. Actuator targets (torch, batched): DexGraspNet's squeeze or DexGraspBench's ramp
    (:mod:`sim_eval.physics.squeeze`).
 4. Simulation (:mod:`sim_eval.physics.simulate`), grouped by scale so each (object,
    scale) compiles once (:class:`SceneCache`); in-process, or in a process pool
-   (:class:`sim_eval.physics.pool.HoldTestPool`).
+   (:class:`sim_eval.physics.pool.HoldTestPool`, which builds on this module).
+
+State is explicit: the float64 hands live in a :class:`JudgeHands` and compiled scenes
+in a :class:`SceneCache`, both owned by the caller (pass them to reuse them across
+calls); the penetration points are cached by the :class:`ObjectModel` they belong to.
 """
 from __future__ import annotations
 
 import dataclasses
 import hashlib
 import time
-import weakref
 from typing import Any, Iterable
 
 import numpy as np
 import torch
 
-from dgtr.grasp import GraspBatch
+from dgtr.grasp import GraspBatch, group_by_scale, scale_key
+from dgtr.hand.joints import clamp_joints
 from dgtr.hand.model import HandModel
+from dgtr.hand.penetration import object_penetration
+from sim_eval.metrics.penetration import penetration_points
 from sim_eval.physics.protocol import DIRECTION_NAMES, Protocol, get_protocol
 from sim_eval.physics.scene import HoldScene, build_scene
 from sim_eval.physics.simulate import hold_directions
-from sim_eval.physics.squeeze import clamp_joints, pregrasp_squeeze_joints, squeeze_targets
+from sim_eval.physics.squeeze import pregrasp_squeeze_joints, squeeze_targets
 
-__all__ = ["HoldResult", "SceneCache", "PreparedGrasps", "prepare_grasps", "simulate_prepared",
+__all__ = ["HoldResult", "SceneCache", "JudgeHands", "PreparedGrasps", "prepare_grasps", "simulate_prepared",
            "six_direction_test", "resolve_protocol", "object_key"]
-
-_SCALE_DECIMALS = 6  # grasps whose scales agree to 1e-6 share a compiled scene
 
 
 @dataclasses.dataclass
@@ -104,6 +110,15 @@ class HoldResult:
                           penetration_m=np.full(B, np.nan), protocol=protocol.to_dict())
 
     @staticmethod
+    def from_prepared(prep: "PreparedGrasps", protocol: Protocol) -> "HoldResult":
+        """The result before simulation: the gate's penetration and reasons filled in,
+        every direction not held (simulation fills the rest)."""
+        result = HoldResult.empty(len(prep.valid), protocol)
+        result.penetration_m[:] = prep.penetration_m
+        result.reason[:] = prep.reason[:, None]
+        return result
+
+    @staticmethod
     def cat(results: Iterable["HoldResult"]) -> "HoldResult":
         rs = list(results)
         if not rs:
@@ -141,7 +156,7 @@ class SceneCache:
 
     def get(self, key: str, pieces_at_scale, *, scale: float, protocol: Protocol) -> HoldScene:
         """``pieces_at_scale``: a callable ``scale -> pieces``, called only on a miss."""
-        k = (key, round(float(scale), _SCALE_DECIMALS), tuple(sorted(protocol.to_dict().items(), key=str)).__repr__())
+        k = (key, scale_key(scale), tuple(sorted(protocol.to_dict().items(), key=str)).__repr__())
         scene = self._scenes.get(k)
         if scene is None:
             scene = build_scene(pieces_at_scale(scale), scale=scale, protocol=protocol)
@@ -174,46 +189,35 @@ class PreparedGrasps:
         return self.valid & (self.reason == "")
 
 
-def _valid_mask(grasps: GraspBatch) -> torch.Tensor:
-    ok = grasps.finite_mask().cpu()
-    R = torch.nan_to_num(grasps.rotation.double().cpu())
-    ortho = (R.transpose(1, 2) @ R - torch.eye(3, dtype=R.dtype)).abs().amax(dim=(1, 2))
-    ok &= (ortho < 1e-3) & (torch.linalg.det(R) > 0) & (torch.nan_to_num(grasps.scale.cpu()) > 0)
-    return ok
+class JudgeHands:
+    """The float64 :class:`HandModel` s the hold test uses, one per surface-point count
+    (the squeeze picks each link's point from ``protocol.squeeze_points``; the gate uses
+    the collision primitives, the same in every one). Built on first use and kept by
+    whoever owns this object -- no module-level cache.
 
-
-_GATE_POINTS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()  # obj -> {n: (n, 3)}
-
-
-def _gate_points(obj, n: int) -> torch.Tensor:
-    """``(n, 3)`` float64 surface points of ``obj`` at scale 1, cached per object.
-
-    ``oversample=1``: the gate needs coverage, not blue noise, and farthest-point
-    sampling from the default 8x oversampled set costs seconds to minutes per object.
+    Args:
+        hand: a float64 hand to start with (reused for its own point count).
     """
-    per = _GATE_POINTS.setdefault(obj, {})
-    if n not in per:
-        per[n] = obj.surface_points(n, scale=1.0, oversample=1)[0].to(torch.float64)
-    return per[n]
+
+    def __init__(self, hand: HandModel | None = None) -> None:
+        self._hands: dict[int, HandModel] = {}
+        if hand is not None:
+            if hand.dtype != torch.float64:
+                raise ValueError(f"hand: the hold test needs a float64 HandModel, got {hand.dtype}")
+            self._hands[hand.n_surface_points] = hand
+
+    def for_points(self, n_points: int) -> HandModel:
+        if n_points not in self._hands:
+            self._hands[n_points] = HandModel(n_surface_points=n_points, dtype=torch.float64)
+        return self._hands[n_points]
 
 
-_SQUEEZE_HANDS: dict[int, HandModel] = {}  # n_surface_points -> float64 hand
-
-
-def _squeeze_hand(hand64: HandModel, n_points: int) -> HandModel:
-    """``hand64`` if it has ``n_points`` surface points, else a cached float64 hand that does."""
-    if hand64.n_surface_points == n_points:
-        return hand64
-    if n_points not in _SQUEEZE_HANDS:
-        _SQUEEZE_HANDS[n_points] = HandModel(n_surface_points=n_points, dtype=torch.float64)
-    return _SQUEEZE_HANDS[n_points]
-
-
-def prepare_grasps(obj, grasps: GraspBatch, *, protocol: Protocol, hand: HandModel,
+def prepare_grasps(obj, grasps: GraspBatch, *, protocol: Protocol, hands: JudgeHands,
                    chunk: int = 64) -> PreparedGrasps:
     """Input checks, penetration gate and actuator targets (steps 1-3 of the module doc)."""
     B = len(grasps)
-    valid = _valid_mask(grasps)
+    valid = grasps.valid_mask().cpu()
+    hand = hands.for_points(protocol.squeeze_points)
     g = grasps.to(device=hand.device, dtype=torch.float64)
     eye = torch.eye(3, dtype=torch.float64)
     limited = protocol.joint_limits == "mjcf"
@@ -223,16 +227,9 @@ def prepare_grasps(obj, grasps: GraspBatch, *, protocol: Protocol, hand: HandMod
                       clamp_joints(joints) if limited else joints,
                       torch.where(valid, g.scale, 1.0))
     reason = np.where(valid.numpy(), "", "invalid_input").astype(object)
-    pen = np.full(B, np.nan)
-    hand64 = hand if hand.dtype == torch.float64 else HandModel().to(dtype=torch.float64)
-    hand_sq = _squeeze_hand(hand64, protocol.squeeze_points)
-    p_unit = _gate_points(obj, protocol.penetration_points)  # (P, 3), always reported
-    with torch.no_grad():
-        for s in range(0, B, chunk):
-            part = safe[s:s + chunk]
-            T = hand64.link_poses(part)
-            pts = p_unit[None] * part.scale[:, None, None]  # (b, P, 3)
-            pen[s:s + chunk] = hand64.signed_distance(T, pts).amax(dim=1).numpy()
+    # the gate's number is Pen's (always reported): one kernel, one point set
+    pen = object_penetration(hand, safe, penetration_points(obj, protocol.penetration_points),
+                             chunk=chunk).numpy().astype(np.float64)
     pen[~valid.numpy()] = np.nan
     if protocol.penetration_gate is not None:
         reason[(reason == "") & (pen > protocol.penetration_gate)] = "penetration"
@@ -243,7 +240,7 @@ def prepare_grasps(obj, grasps: GraspBatch, *, protocol: Protocol, hand: HandMod
         for s in range(0, len(todo), chunk):
             idx = todo[s:s + chunk]
             part = safe[idx]
-            target[idx] = squeeze_targets(hand_sq, obj, part, threshold=protocol.squeeze_threshold,
+            target[idx] = squeeze_targets(hand, obj, part, threshold=protocol.squeeze_threshold,
                                           distance=protocol.squeeze_distance, step=protocol.squeeze_step, clamp=limited)
     else:
         start, target = pregrasp_squeeze_joints(safe.joints, pregrasp_factor=protocol.pregrasp_factor,
@@ -271,28 +268,18 @@ def simulate_prepared(scene: HoldScene, prep: PreparedGrasps, index: np.ndarray,
     return {k: np.stack([r[k] for r in rows]) for k in rows[0]}
 
 
-def scale_groups(scale: np.ndarray, index: np.ndarray) -> dict[float, np.ndarray]:
-    """``index (n,)`` grouped by ``scale[index]`` rounded to 1e-6: {scale: indices}."""
-    out: dict[float, list[int]] = {}
-    for b in index:
-        out.setdefault(round(float(scale[b]), _SCALE_DECIMALS), []).append(int(b))
-    return {s: np.array(v) for s, v in out.items()}
-
-
 def six_direction_test(obj, grasps: GraspBatch, *, protocol: Protocol | str | None = None,
-                       hand: HandModel | None = None, scenes: SceneCache | None = None,
-                       workers: int = 1, reference: bool = False) -> HoldResult:
+                       hands: JudgeHands | None = None, scenes: SceneCache | None = None,
+                       reference: bool = False) -> HoldResult:
     """The hold test for ``grasps`` of one object (see the module doc).
 
     Args:
         obj: :class:`~dgtr.objects.model.ObjectModel`; ``grasps.scale`` scales it.
         grasps: ``B`` grasps (any values: bad ones fail with a reason, they never raise).
         protocol: a :class:`Protocol`, a preset name, or ``None`` (``"dexgraspnet"``).
-        hand: a :class:`HandModel` to reuse (built once per call otherwise).
+        hands: a :class:`JudgeHands` to reuse (built once per call otherwise).
         scenes: a :class:`SceneCache` to reuse across calls (in-process runs only).
-        workers: ``1`` runs in this process; ``> 1`` (or ``0`` = all cores) uses a
-            temporary :class:`~sim_eval.physics.pool.HoldTestPool` -- keep a pool open
-            yourself to amortise its start-up over many objects.
+            For several processes use :class:`~sim_eval.physics.pool.HoldTestPool`.
         reference: the slow reference simulation loop (tests).
 
     Returns:
@@ -300,21 +287,13 @@ def six_direction_test(obj, grasps: GraspBatch, *, protocol: Protocol | str | No
     """
     if not isinstance(grasps, GraspBatch):
         raise TypeError(f"grasps: expected a GraspBatch, got {type(grasps).__name__}")
-    if workers != 1:
-        from sim_eval.physics.pool import HoldTestPool
-
-        with HoldTestPool(workers=workers or None) as pool:
-            return pool.run(obj, grasps, protocol=protocol, hand=hand, reference=reference)
     t0 = time.perf_counter()
     protocol = resolve_protocol(protocol)
-    hand = hand or HandModel(dtype=torch.float64)
-    prep = prepare_grasps(obj, grasps, protocol=protocol, hand=hand)
-    result = HoldResult.empty(len(grasps), protocol)
-    result.penetration_m[:] = prep.penetration_m
-    result.reason[:] = prep.reason[:, None]
+    prep = prepare_grasps(obj, grasps, protocol=protocol, hands=hands or JudgeHands())
+    result = HoldResult.from_prepared(prep, protocol)
     scenes = scenes if scenes is not None else SceneCache()
     key = object_key(obj)
-    for scale, idx in scale_groups(prep.scale, np.flatnonzero(prep.to_simulate)).items():
+    for scale, idx in group_by_scale(prep.scale, np.flatnonzero(prep.to_simulate)).items():
         scene = scenes.get(key, obj.scaled_pieces, scale=scale, protocol=protocol)
         out = simulate_prepared(scene, prep, idx, reference=reference)
         for k, v in out.items():

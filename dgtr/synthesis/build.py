@@ -52,7 +52,7 @@ def write_dataset(jobs: list[ObjectJob], work: str | Path, out: str | Path, sett
                   extra: dict | None = None) -> dict:
     """Write the dataset from the outcomes in ``work`` (module doc); returns the manifest."""
     from dgtr.objects.sources import PYBULLET_MESHES, source_kind, source_license
-    from sim_eval.provenance import git_commit, package_versions
+    from dgtr.provenance import git_commit, package_versions
 
     work, out = Path(work), Path(out)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,96 @@
+"""The method interface: what the harness gives a grasp generator, and what it returns.
+
+The harness (``bench run``) prepares one :class:`Observation` per (object, scale) -- the
+same point cloud for every method -- and hands a method a list of them at once; the
+method returns one :class:`~dgtr.grasp.GraspBatch` per observation, in order::
+
+    class MyMethod(GraspMethod):
+        def __init__(self, *, checkpoint: str, device: str = "cpu", n_grasps: int = 16):
+            config, state = load_checkpoint(checkpoint)     # baselines.checkpoint
+            ...
+        def predict(self, observations, *, seed):
+            return [self.sample(o.points, o.scale, seed) for o in observations]
+
+Options are the constructor's keyword arguments, given on the command line as
+``--method-arg LABEL.KEY=VALUE`` (see :mod:`baselines.registry`). Conventional names,
+so that every method reads the same: ``checkpoint`` (a path in the
+:mod:`baselines.checkpoint` format), ``device`` (``cpu``, ``cuda``, ``cuda:1``),
+``n_grasps`` (grasps per observation), ``tta`` (test-time adaptation on/off).
+
+A method that needs the evaluated dataset itself (only ``gt``: the dataset's own
+grasps) sets ``needs_dataset = True`` and takes it as the ``dataset`` keyword; no other
+method sees the dataset. Training is not part of this interface: each learned method
+has its own trainer (``bench train <method>``) that writes a checkpoint.
+"""
+from __future__ import annotations
+
+import abc
+import dataclasses
+from pathlib import Path
+from typing import Any, Sequence
+
+import torch
+
+from dgtr.grasp import GraspBatch
+
+__all__ = ["Observation", "GraspMethod", "MethodError"]
+
+
+class MethodError(ValueError):
+    """A method that cannot be found, built or run as configured."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Observation:
+    """What a method sees of one object at one scale.
+
+    Attributes:
+        code: the object's code (for logging; a method must not look the object up).
+        scale: the object's scale; the grasps it returns must carry it.
+        points: ``(P, 3)`` float32, the complete object point cloud in the object frame
+            at ``scale``, metres (farthest-point samples of the surface, ``P = 4,096`` by
+            default; the same points for every method of a run).
+        normals: ``(P, 3)`` float32 outward unit normals at ``points``.
+    """
+
+    code: str
+    scale: float
+    points: torch.Tensor
+    normals: torch.Tensor
+
+
+class GraspMethod(abc.ABC):
+    """A grasp generator (see the module doc). Subclasses implement :meth:`predict`."""
+
+    #: the registered name (set by :func:`baselines.registry.register`)
+    name: str = "method"
+    #: the constructor takes ``dataset=`` (the evaluated :class:`DexGraspNetDataset`)
+    needs_dataset: bool = False
+    #: the options it was built with (set by :func:`baselines.registry.build_method`)
+    options: dict[str, Any] = {}
+
+    @abc.abstractmethod
+    def predict(self, observations: Sequence[Observation], *, seed: int) -> list[GraspBatch]:
+        """One :class:`GraspBatch` per observation, in order; each grasp's ``scale`` is
+        its observation's. An empty batch is allowed (it scores as an object with no
+        grasps). ``seed`` seeds any sampling: the same seed gives the same grasps."""
+
+    def n_parameters(self) -> int | None:
+        """Number of learned parameters (``None``: not a learned method). Default:
+        counted from a ``model`` attribute that is a ``torch.nn.Module``."""
+        model = getattr(self, "model", None)
+        if isinstance(model, torch.nn.Module):
+            return sum(p.numel() for p in model.parameters())
+        return None
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-ready description for ``manifest.json``: name, class, options, checkpoint
+        digest, parameter count."""
+        from baselines.checkpoint import checkpoint_digest
+
+        ckpt = self.options.get("checkpoint")
+        return dict(name=self.name, cls=f"{type(self).__module__}:{type(self).__qualname__}",
+                    options={k: (str(v) if isinstance(v, Path) else v) for k, v in self.options.items()},
+                    checkpoint=None if ckpt is None else str(ckpt),
+                    checkpoint_sha256=None if ckpt is None else checkpoint_digest(ckpt),
+                    n_parameters=self.n_parameters())

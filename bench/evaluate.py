@@ -1,0 +1,62 @@
+"""Evaluation of one object: observations in, per-grasp metrics out.
+
+- :func:`observations`: the harness's one observation per (object, scale) -- the same
+  farthest-point cloud for every method (:class:`~baselines.method.Observation`).
+- :func:`evaluate_object`: the judge and the metrics for one object's grasps: the
+  six-direction test (whose start penetration *is* Pen), Q1, and the object's
+  diversity.
+
+A grasp that :meth:`GraspBatch.valid_mask` rejects (non-finite, not a rotation, scale
+<= 0) fails everywhere: not held, Q1 = 0, Pen NaN (left out of the Pen mean, counted as
+penetrating by eta_np), reason ``invalid_input``.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from baselines.method import Observation
+from dgtr.grasp import GraspBatch, group_by_scale
+from sim_eval.metrics.diversity import diversity_metrics
+from sim_eval.metrics.penetration import pen_cm
+from sim_eval.metrics.q1 import q1
+
+__all__ = ["observations", "evaluate_object", "OBSERVATION_POINTS", "DIVERSITY_KEYS"]
+
+OBSERVATION_POINTS = 4096
+DIVERSITY_KEYS = ("delta_t", "delta_r", "delta_q", "joint_std", "pca_diversity")
+
+
+def observations(code: str, obj, scales, *, n_points: int = OBSERVATION_POINTS, seed: int = 0) -> list[Observation]:
+    """One :class:`Observation` per distinct scale of ``scales`` (in increasing order):
+    ``n_points`` farthest-point samples of ``obj``'s surface (seeded), at that scale."""
+    pts, normals = obj.surface_points(n_points, seed=seed)
+    pts, normals = pts.to(torch.float32), normals.to(torch.float32)
+    return [Observation(code=code, scale=s, points=pts * s, normals=normals) for s in group_by_scale(scales)]
+
+
+def evaluate_object(obj, grasps: GraspBatch, *, pool, protocol, hand) -> dict[str, np.ndarray | dict | float]:
+    """Per-grasp metrics of one object's ``B`` grasps, and its diversity.
+
+    Args:
+        obj: :class:`~dgtr.objects.model.ObjectModel`. grasps: ``B`` grasps (any values).
+        pool: a :class:`~sim_eval.physics.pool.HoldTestPool`. protocol: a Protocol.
+        hand: the :class:`HandModel` Q1's contacts are found with.
+
+    Returns:
+        ``q1 (B,)``, ``pen_cm (B,)`` (NaN where invalid), ``held (B, 6)``,
+        ``displacement (B, 6)``, ``rotation_deg (B, 6)``, ``reason (B,)``, ``seconds``,
+        and ``diversity`` (:func:`diversity_metrics` of the valid grasps).
+    """
+    B = len(grasps)
+    hold = pool.run(obj, grasps, protocol=protocol)
+    ok = grasps.valid_mask().cpu().numpy()
+    pen = pen_cm(hold.penetration_m)  # the gate's number: one kernel, one point set
+    q = np.zeros(B)
+    if ok.any():
+        idx = torch.as_tensor(np.flatnonzero(ok))
+        q[ok] = q1(hand, obj, grasps[idx], penetration_m=hold.penetration_m[ok])
+    return dict(q1=q, pen_cm=pen, held=hold.held, displacement=hold.displacement,
+                rotation_deg=hold.rotation_deg, reason=hold.grasp_reason, seconds=hold.seconds,
+                diversity=(diversity_metrics(grasps[torch.as_tensor(np.flatnonzero(ok))]) if ok.any()
+                           else dict.fromkeys(DIVERSITY_KEYS, 0.0)))

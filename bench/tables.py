@@ -1,0 +1,86 @@
+"""The result tables of ``bench run``: column schemas and row builders (named columns).
+
+- ``grasps.csv`` (:data:`GRASP_COLUMNS`): one row per grasp.
+- ``objects.csv`` (:data:`OBJECT_COLUMNS`): one row per (method, object).
+- ``summary.csv`` (:data:`bench.summary.SUMMARY_COLUMNS`): one row per method.
+
+Rows are dicts keyed by column; :class:`TableWriter` writes them with a header and
+flushes after every object, so a crash loses at most the object in flight.
+"""
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+
+from sim_eval.physics.protocol import DIRECTION_NAMES
+
+__all__ = ["GRASP_COLUMNS", "OBJECT_COLUMNS", "grasp_rows", "object_row", "empty_object_row", "TableWriter"]
+
+GRASP_COLUMNS = (["method", "object", "scale", "grasp_index", "q1", "pen_cm", "success_any", "success_all"]
+                 + [f"held_{d}" for d in DIRECTION_NAMES] + [f"disp_m_{d}" for d in DIRECTION_NAMES]
+                 + [f"rot_deg_{d}" for d in DIRECTION_NAMES] + ["reason"])
+OBJECT_COLUMNS = ["method", "object", "n_grasps", "q1", "pen_cm", "success_any", "success_all", "delta_t",
+                  "delta_r", "delta_q", "joint_std", "pca_diversity", "sim_seconds"]
+
+
+def grasp_rows(method: str, code: str, scales: np.ndarray, r: dict) -> list[dict]:
+    """Rows of one object's grasps from :func:`bench.evaluate.evaluate_object`'s ``r``."""
+    s_any, s_all = r["held"].any(1), r["held"].all(1)
+    rows = []
+    for b in range(len(scales)):
+        row = dict(method=method, object=code, scale=f"{scales[b]:.6g}", grasp_index=b, q1=f"{r['q1'][b]:.6f}",
+                   pen_cm=f"{r['pen_cm'][b]:.6f}", success_any=int(s_any[b]), success_all=int(s_all[b]),
+                   reason=r["reason"][b])
+        for i, d in enumerate(DIRECTION_NAMES):
+            row[f"held_{d}"] = int(r["held"][b, i])
+            row[f"disp_m_{d}"] = f"{r['displacement'][b, i]:.6f}"
+            row[f"rot_deg_{d}"] = f"{r['rotation_deg'][b, i]:.3f}"
+        rows.append(row)
+    return rows
+
+
+def object_row(method: str, code: str, r: dict) -> dict:
+    """The (method, object) row: counts, means and the object's diversity."""
+    s_any, s_all = r["held"].any(1), r["held"].all(1)
+    pen = r["pen_cm"]
+    row = dict(method=method, object=code, n_grasps=len(r["q1"]), q1=f"{r['q1'].mean():.6f}",
+               pen_cm=f"{np.nanmean(pen):.6f}" if np.isfinite(pen).any() else "nan",
+               success_any=f"{100 * s_any.mean():.3f}", success_all=f"{100 * s_all.mean():.3f}",
+               sim_seconds=f"{r['seconds']:.2f}")
+    row.update({k: f"{v:.6f}" for k, v in r["diversity"].items()})
+    return row
+
+
+def empty_object_row(method: str, code: str) -> dict:
+    """A method that returned no grasps for the object: zero grasps, zero diversity."""
+    return dict(method=method, object=code, n_grasps=0, q1="", pen_cm="", success_any="", success_all="",
+                delta_t="0.000000", delta_r="0.000000", delta_q="0.000000", joint_std="0.000000",
+                pca_diversity="0.000000", sim_seconds="0.00")
+
+
+class TableWriter:
+    """A CSV file with a fixed header; ``write(rows)`` then ``flush()`` per object."""
+
+    def __init__(self, path: str | Path, columns: list[str]) -> None:
+        self.path = Path(path)
+        self._file = self.path.open("w", newline="")
+        self._writer = csv.DictWriter(self._file, columns, extrasaction="raise")
+        self._writer.writeheader()
+
+    def write(self, rows: Iterable[dict]) -> None:
+        self._writer.writerows(rows)
+
+    def flush(self) -> None:
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> "TableWriter":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()

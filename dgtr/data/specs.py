@@ -1,0 +1,37 @@
+"""Dataset specs: the one place a string names a dataset.
+
+    open_dataset("mini")                 # the bundled benchmark, its test split
+    open_dataset("mini:train")           # ... its train split
+    open_dataset("dexgraspnet:PATH")     # a DexGraspNet-layout folder (all objects)
+    open_dataset("PATH")                 # the same
+    open_dataset("dexgraspnet:PATH", split="test")   # a split named in PATH/manifest.json
+
+``bench run --dataset``, ``bench inspect`` and :class:`~dgtr.data.torch_dataset.GraspSetDataset`
+all take these.
+"""
+from __future__ import annotations
+
+from dgtr.data.dexgraspnet import DatasetError, DexGraspNetDataset
+
+__all__ = ["open_dataset", "DATASET_SPEC_HELP"]
+
+DATASET_SPEC_HELP = ("mini[:test|:train] (the bundled benchmark; default split test), dexgraspnet:PATH or PATH "
+                     "(a DexGraspNet-layout folder)")
+
+
+def open_dataset(spec: str, split: str | None = None) -> DexGraspNetDataset:
+    """``spec`` (see the module doc) -> :class:`DexGraspNetDataset`. ``split`` overrides
+    a split named in ``spec``."""
+    kind, _, rest = str(spec).partition(":")
+    if kind == "mini":
+        from dgtr.data.mini import mini_available, mini_root
+
+        if not mini_available():
+            raise DatasetError(f"dataset mini: the bundled benchmark is missing from {mini_root()} "
+                               "(rebuild it with `bench build-mini`)")
+        return DexGraspNetDataset(mini_root(), split=split or rest or "test")
+    if rest and kind == "dexgraspnet":
+        return DexGraspNetDataset(rest, split=split)
+    if rest and len(kind) > 1:
+        raise DatasetError(f"dataset {spec!r}: unknown kind {kind!r}; expected {DATASET_SPEC_HELP}")
+    return DexGraspNetDataset(spec, split=split)

@@ -1,0 +1,82 @@
+"""Object points inside the hand: the project's one penetration kernel.
+
+Every quantity that asks "how deep are the object's points inside the hand?" is
+computed here, from :meth:`HandModel.signed_distance` (positive inside):
+
+- :func:`object_penetration`: per grasp, the deepest of the object points, ``max_p
+  sd_hand(p)`` (gradient-free, chunked). The judge's start-penetration gate and the
+  Pen metric are this one number (:mod:`sim_eval.metrics.penetration` documents the
+  object point set they share); ``bench inspect`` counts contact links from its
+  per-link form.
+- :func:`penetration_energy`: ``sum_p relu(sd_hand(p))``, differentiable, for the
+  synthesis energy ``E_pen`` and the learned methods' penetration losses.
+- :func:`sum_inside`: the exact, cheap gradient pattern both energies share.
+
+Shapes: ``B`` grasps, ``P`` object points, ``L`` hand links.
+"""
+from __future__ import annotations
+
+from typing import Callable
+
+import torch
+
+from dgtr.grasp import GraspBatch
+
+__all__ = ["object_penetration", "penetration_energy", "sum_inside"]
+
+
+def object_penetration(hand, grasps: GraspBatch, object_points: torch.Tensor, *, per_link: bool = False,
+                       chunk: int = 64) -> torch.Tensor:
+    """Deepest signed distance of the object's points inside the hand, per grasp.
+
+    Args:
+        hand: :class:`~dgtr.hand.model.HandModel` (its dtype and device are used).
+        grasps: ``B`` grasps (finite: check :meth:`GraspBatch.valid_mask` first).
+        object_points: ``(P, 3)`` points of the *normalised* object; scaled here by
+            each grasp's ``scale``.
+        per_link: also keep the link axis.
+
+    Returns:
+        ``(B,)`` metres (or ``(B, L)`` with ``per_link``), in ``hand.dtype``: positive
+        when some point is inside the hand; negative values are the clearance of the
+        nearest point (not clamped -- Pen clamps at 0).
+    """
+    out = []
+    pts = object_points.to(device=hand.device, dtype=hand.dtype)
+    with torch.no_grad():
+        for i in range(0, len(grasps), chunk):
+            g = grasps[i:i + chunk].to(device=hand.device, dtype=hand.dtype)
+            T = hand.link_poses(g)  # (b, L, 4, 4)
+            p = pts[None] * g.scale[:, None, None]  # (b, P, 3)
+            sd = hand.signed_distance(T, p, per_link=per_link)  # (b, P) or (b, P, L)
+            out.append(sd.amax(dim=1))
+    if not out:
+        shape = (0, hand.num_links) if per_link else (0,)
+        return torch.zeros(shape, dtype=hand.dtype, device=hand.device)
+    return torch.cat(out)
+
+
+def sum_inside(depth: torch.Tensor, exact: Callable[[torch.Tensor], torch.Tensor],
+               anchor: torch.Tensor) -> torch.Tensor:
+    """Exact, differentiable ``sum relu(depth)`` when only a few points are inside.
+
+    ``depth (B, N)`` comes from a gradient-free pass over every point; ``exact(idx)``
+    recomputes, with gradients, the depth ``(B, k)`` of points ``idx (B, k)`` -- the
+    ``k`` deepest per hand, ``k`` = the most inside any hand (the padding has
+    ``relu = 0``). ``anchor`` keeps the graph connected when nothing is inside.
+    Returns ``(B,)``.
+    """
+    k = int((depth > 0).sum(-1).max()) if depth.numel() else 0
+    if k == 0:
+        return anchor.new_zeros(depth.shape[0]) + 0 * anchor.sum()
+    return exact(depth.topk(k, dim=1).indices).clamp_min(0).sum(-1)
+
+
+def penetration_energy(hand, T_obj_link: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """``sum_p relu(sd_hand(p))`` for ``points (B, P, 3)`` (object frame, at scale),
+    ``T_obj_link (B, L, 4, 4)``; exact value and gradient (:func:`sum_inside`).
+    Returns ``(B,)`` metres, summed over points."""
+    with torch.no_grad():
+        sd_all = hand.signed_distance(T_obj_link.detach(), points.detach())  # (B, P)
+    return sum_inside(sd_all, lambda idx: hand.signed_distance(
+        T_obj_link, points.gather(1, idx[..., None].expand(-1, -1, 3))), T_obj_link)
