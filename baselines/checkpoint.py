@@ -23,8 +23,6 @@ from typing import Any, Mapping
 
 import torch
 
-from baselines.method import MethodError
-
 __all__ = ["save_checkpoint", "load_checkpoint", "checkpoint_digest", "CheckpointError", "FORMAT", "VERSION"]
 
 FORMAT = "dgtr-bench-checkpoint"
@@ -32,7 +30,7 @@ VERSION = 1
 CONFIG_FILE, WEIGHTS_FILE = "config.json", "weights.pt"
 
 
-class CheckpointError(MethodError):
+class CheckpointError(ValueError):
     """A checkpoint folder that is missing, malformed, or for another method."""
 
 

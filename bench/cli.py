@@ -320,7 +320,7 @@ def _run_perf(args: argparse.Namespace) -> int:
 
     import torch
 
-    from dgtr.synthesis.profile import profile_synthesis
+    from dgtr.synthesis.step_profile import profile_synthesis
 
     torch.set_num_threads(1)
     if args.what == "steps":
@@ -351,7 +351,7 @@ def _run_perf(args: argparse.Namespace) -> int:
 
 
 def _run_steps_study(args: argparse.Namespace) -> int:
-    from dgtr.synthesis.profile import steps_study
+    from dgtr.synthesis.step_profile import steps_study
 
     steps = [int(x) for x in args.steps.split(",")]
     from dgtr.synthesis.energy import DEXGRASPNET_WEIGHTS

@@ -101,3 +101,24 @@ def test_quaternion_constructor_and_indexing():
     assert torch.allclose(g2.rotation, g.rotation, atol=1e-9)
     assert len(g[2:4]) == 2 and len(g[0]) == 1
     assert len(GraspBatch.cat([g, g[1:3]])) == 8
+
+
+def test_valid_mask_agrees_with_validate():
+    from dgtr.grasp import GraspValidationError
+
+    B = 5
+    g = GraspBatch(torch.zeros(B, 3), torch.eye(3).repeat(B, 1, 1), torch.zeros(B, 22), torch.full((B,), 0.1))
+    t, R, s = g.translation.clone(), g.rotation.clone(), g.scale.clone()
+    t[1, 0] = float("nan")
+    R[2] = torch.diag(torch.tensor([1.0, 1.0, -1.0]))  # a reflection
+    R[3] *= 1.01  # not orthonormal
+    s[4] = -0.1
+    bad = GraspBatch(t, R, g.joints, s)
+    assert bad.valid_mask().tolist() == [True, False, False, False, False]
+    for i in range(B):
+        one = bad[i]
+        if one.valid_mask().item():
+            one.validate()
+        else:
+            with pytest.raises(GraspValidationError):
+                one.validate()

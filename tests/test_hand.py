@@ -197,3 +197,17 @@ def test_fk_rejects_bad_shape(hand64):
         hand64.forward_kinematics(torch.zeros(3, 20))
     with pytest.raises(ValueError, match=r"points: expected shape \(1, P, 3\)"):
         hand64.signed_distance(hand64.link_poses(_grasp(1)), torch.zeros(2, 5, 3, dtype=torch.float64))
+
+
+def test_deepest_per_link_matches_a_loop(hand64):
+    g = torch.Generator().manual_seed(3)
+    N, L = hand64.n_surface_points, hand64.num_links
+    values = torch.randn(4, N, generator=g, dtype=torch.float64).round(decimals=1)  # ties on purpose
+    values[1, hand64.surface_link == 5] = -torch.inf  # a link with nothing known
+    index, best = hand64.deepest_per_link(values)
+    link = hand64.surface_link
+    for b in range(4):
+        for k in range(L):
+            mine = torch.nonzero(link == k).flatten()
+            j = mine[values[b, mine].argmax()]  # argmax: the first of equal maxima
+            assert best[b, k] == values[b, j] and index[b, k] == j

@@ -82,3 +82,29 @@ def test_torch_dataset_on_mini(manifest):
     item = tds[0]
     assert item["points"].shape == (4096, 3) and item["joints"].shape[1] == 22
     assert len(item["translation"]) >= 32 and np.isfinite(item["points"].numpy()).all()
+
+
+def test_gate_and_pen_agree_on_every_shipped_test_grasp(hand64):
+    """One kernel, one point set: the hold test's start-penetration gate passes a grasp
+    exactly when its Pen (computed standalone) is under 5 mm."""
+    import dataclasses
+
+    from sim_eval.metrics.penetration import NON_PENETRATION_CM, penetration_cm
+    from sim_eval.physics.hold import JudgeHands, prepare_grasps
+    from sim_eval.physics.protocol import get_protocol
+
+    # the gate runs before the closing; the ramp closing skips the squeeze's search (speed)
+    proto = dataclasses.replace(get_protocol("dexgraspnet"), closing="pregrasp_squeeze")
+    assert proto.penetration_gate * 100 == NON_PENETRATION_CM
+    ds = open_dataset("mini:test")
+    hands = JudgeHands(hand64)
+    n = gated = 0
+    for code in ds.codes:
+        obj, g = ds.load_object(code), ds.grasps(code, dtype=torch.float64)
+        prep = prepare_grasps(obj, g, protocol=proto, hands=hands)
+        pen = penetration_cm(hand64, obj, g)
+        passed = prep.reason != "penetration"
+        assert (passed == (pen < NON_PENETRATION_CM)).all(), (code, pen[passed != (pen < NON_PENETRATION_CM)])
+        np.testing.assert_allclose(np.maximum(prep.penetration_m, 0) * 100, pen, rtol=0, atol=1e-12)
+        n, gated = n + len(g), gated + int((~passed).sum())
+    assert n == 941 and 0 < gated < 20  # a few shipped grasps are deeper than 5 mm on this point set
