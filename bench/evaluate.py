@@ -21,10 +21,9 @@ from sim_eval.metrics.diversity import diversity_metrics
 from sim_eval.metrics.penetration import pen_cm
 from sim_eval.metrics.q1 import q1
 
-__all__ = ["observations", "evaluate_object", "OBSERVATION_POINTS", "DIVERSITY_KEYS"]
+__all__ = ["observations", "evaluate_object", "OBSERVATION_POINTS"]
 
 OBSERVATION_POINTS = 4096
-DIVERSITY_KEYS = ("delta_t", "delta_r", "delta_q", "joint_std", "pca_diversity")
 
 
 def observations(code: str, obj, scales, *, n_points: int = OBSERVATION_POINTS, seed: int = 0) -> list[Observation]:
@@ -58,5 +57,4 @@ def evaluate_object(obj, grasps: GraspBatch, *, pool, protocol, hand) -> dict[st
         q[ok] = q1(hand, obj, grasps[idx], penetration_m=hold.penetration_m[ok])
     return dict(q1=q, pen_cm=pen, held=hold.held, displacement=hold.displacement,
                 rotation_deg=hold.rotation_deg, reason=hold.grasp_reason, seconds=hold.seconds,
-                diversity=(diversity_metrics(grasps[torch.as_tensor(np.flatnonzero(ok))]) if ok.any()
-                           else dict.fromkeys(DIVERSITY_KEYS, 0.0)))
+                diversity=diversity_metrics(grasps[torch.as_tensor(np.flatnonzero(ok))]))

@@ -15,6 +15,7 @@ from typing import Iterable
 
 import numpy as np
 
+from sim_eval.metrics.diversity import DIVERSITY_KEYS
 from sim_eval.physics.protocol import DIRECTION_NAMES
 
 __all__ = ["GRASP_COLUMNS", "OBJECT_COLUMNS", "grasp_rows", "object_row", "empty_object_row", "TableWriter"]
@@ -22,8 +23,8 @@ __all__ = ["GRASP_COLUMNS", "OBJECT_COLUMNS", "grasp_rows", "object_row", "empty
 GRASP_COLUMNS = (["method", "object", "scale", "grasp_index", "q1", "pen_cm", "success_any", "success_all"]
                  + [f"held_{d}" for d in DIRECTION_NAMES] + [f"disp_m_{d}" for d in DIRECTION_NAMES]
                  + [f"rot_deg_{d}" for d in DIRECTION_NAMES] + ["reason"])
-OBJECT_COLUMNS = ["method", "object", "n_grasps", "q1", "pen_cm", "success_any", "success_all", "delta_t",
-                  "delta_r", "delta_q", "joint_std", "pca_diversity", "sim_seconds"]
+OBJECT_COLUMNS = (["method", "object", "n_grasps", "q1", "pen_cm", "success_any", "success_all"]
+                  + list(DIVERSITY_KEYS) + ["sim_seconds"])
 
 
 def grasp_rows(method: str, code: str, scales: np.ndarray, r: dict) -> list[dict]:
@@ -57,8 +58,7 @@ def object_row(method: str, code: str, r: dict) -> dict:
 def empty_object_row(method: str, code: str) -> dict:
     """A method that returned no grasps for the object: zero grasps, zero diversity."""
     return dict(method=method, object=code, n_grasps=0, q1="", pen_cm="", success_any="", success_all="",
-                delta_t="0.000000", delta_r="0.000000", delta_q="0.000000", joint_std="0.000000",
-                pca_diversity="0.000000", sim_seconds="0.00")
+                sim_seconds="0.00", **dict.fromkeys(DIVERSITY_KEYS, f"{0:.6f}"))
 
 
 class TableWriter:

@@ -38,7 +38,7 @@ import torch
 from dgtr.geometry.rotations import matrix_to_euler_xyz
 from dgtr.hand.joints import normalize_joints
 
-__all__ = ["fibonacci_sphere", "delta_t", "delta_r", "delta_q", "joint_std", "pca_diversity",
+__all__ = ["DIVERSITY_KEYS", "fibonacci_sphere", "delta_t", "delta_r", "delta_q", "joint_std", "pca_diversity",
            "diversity_metrics", "N_BINS"]
 
 N_BINS = 16
@@ -105,8 +105,13 @@ def pca_diversity(joints: np.ndarray | torch.Tensor) -> float:
     return float(100.0 * (1 - s[0] / total)) if total > 1e-20 else 0.0
 
 
+#: the keys of :func:`diversity_metrics`, in order
+DIVERSITY_KEYS = ("delta_t", "delta_r", "delta_q", "joint_std", "pca_diversity")
+
+
 def diversity_metrics(grasps) -> dict[str, float]:
-    """All diversity numbers of one object's :class:`~dgtr.grasp.GraspBatch`."""
+    """All diversity numbers (:data:`DIVERSITY_KEYS`) of one object's
+    :class:`~dgtr.grasp.GraspBatch`; all 0 for an empty batch."""
     t = grasps.translation.detach().double().cpu().numpy()
     R = grasps.rotation.detach().double().cpu().numpy()
     q = grasps.joints.detach().double().cpu().numpy()
