@@ -44,13 +44,16 @@ def scale_key(scale: float) -> float:
 def group_by_scale(scale, index=None) -> dict[float, np.ndarray]:
     """Indices grouped by :func:`scale_key`, in increasing scale: ``{scale: (n_s,) int64}``.
 
-    ``scale (B,)`` (array or tensor); ``index (n,)``: group only these (default all)."""
+    ``scale (B,)`` (array or tensor); ``index (n,)``: group only these (default all).
+    Vectorised over grasps; :func:`scale_key` runs once per distinct scale."""
     s = scale.detach().cpu().double().numpy() if isinstance(scale, torch.Tensor) else np.asarray(scale, np.float64)
     index = np.arange(len(s)) if index is None else np.asarray(index, np.int64)
-    out: dict[float, list[int]] = {}
-    for b in index:
-        out.setdefault(scale_key(s[b]), []).append(int(b))
-    return {k: np.asarray(out[k], np.int64) for k in sorted(out)}
+    values, inverse = np.unique(s[index], return_inverse=True)
+    keys, group = np.unique([scale_key(v) for v in values], return_inverse=True)  # (K,), (U,)
+    group_of = group.reshape(-1)[inverse.reshape(-1)]  # (n,) group id per grasp
+    order = np.argsort(group_of, kind="stable")  # the given order within each group
+    parts = np.split(order, np.flatnonzero(np.diff(group_of[order])) + 1) if len(order) else []
+    return {float(keys[group_of[p[0]]]): index[p] for p in parts}
 
 
 def proper_rotation_mask(R: torch.Tensor) -> torch.Tensor:

@@ -122,3 +122,17 @@ def test_valid_mask_agrees_with_validate():
         else:
             with pytest.raises(GraspValidationError):
                 one.validate()
+
+
+def test_group_by_scale_matches_a_loop():
+    from dgtr.grasp import group_by_scale, scale_key
+
+    rng = np.random.default_rng(0)
+    for trial in range(100):
+        s = rng.choice([0.06, 0.08, 0.1, 0.1 + 1e-9, 0.12, 0.15000001], size=rng.integers(0, 30))
+        index = None if trial % 2 else rng.permutation(len(s))[: len(s) // 2]
+        ref: dict[float, list[int]] = {}
+        for b in (range(len(s)) if index is None else index):
+            ref.setdefault(scale_key(s[b]), []).append(int(b))
+        got = group_by_scale(s, index)
+        assert list(got) == sorted(ref) and all(got[k].tolist() == ref[k] for k in ref)
