@@ -15,7 +15,7 @@ import torch
 
 from dgtr.data.dexgraspnet import DexGraspNetDataset
 from dgtr.grasp import GraspBatch
-from dgtr.hand.penetration import object_penetration
+from dgtr.hand.penetration import PEN_POINTS, object_penetration, penetration_points
 
 __all__ = ["ObjectReport", "inspect_dataset", "penetration_and_contacts", "CONTACT_DISTANCE"]
 
@@ -49,7 +49,7 @@ def penetration_and_contacts(hand, grasps: GraspBatch, object_points: torch.Tens
     return per_link.amax(dim=1).clamp_min(0), (per_link > -CONTACT_DISTANCE).sum(-1)
 
 
-def inspect_dataset(path, *, grasps: bool = False, n_points: int = 4096, progress=None) -> list[ObjectReport]:
+def inspect_dataset(path, *, grasps: bool = False, n_points: int = PEN_POINTS, progress=None) -> list[ObjectReport]:
     """One :class:`ObjectReport` per object in a DexGraspNet-layout folder (a path or a
     :class:`DexGraspNetDataset`)."""
     ds = path if isinstance(path, DexGraspNetDataset) else DexGraspNetDataset(path)
@@ -84,7 +84,7 @@ def inspect_dataset(path, *, grasps: bool = False, n_points: int = 4096, progres
                     from dgtr.hand.model import HandModel  # parses the MJCF: only when needed
 
                     hand = HandModel()
-                pts, _ = obj.surface_points(n_points)
+                pts = penetration_points(obj, n_points)  # the judge's Pen point set
                 ok = finite.nonzero().flatten()
                 pen, links = penetration_and_contacts(hand, g[ok], pts)
                 rep.pen_mm_median = float(pen.median()) * 1000

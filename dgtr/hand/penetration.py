@@ -11,6 +11,12 @@ computed here, from :meth:`HandModel.signed_distance` (positive inside):
 - :func:`penetration_energy`: ``sum_p relu(sd_hand(p))``, differentiable, for the
   synthesis energy ``E_pen`` and the learned methods' penetration losses.
 - :func:`sum_inside`: the exact, cheap gradient pattern both energies share.
+- :func:`penetration_points`: the one object point set the gate, Pen and ``bench
+  inspect`` evaluate it on (4,096 farthest-point samples of the surface, from 8x as many
+  area-uniform samples, seed :data:`PEN_SEED`, normalised object). Its seed is fixed (a
+  metric must not move with ``--seed``) and differs from the observation clouds'
+  (``--seed``, default 0, also :class:`~dgtr.data.torch_dataset.GraspSetDataset`'s): a
+  method that clears the points it was shown is still measured on points it was not.
 
 Shapes: ``B`` grasps, ``P`` object points, ``L`` hand links.
 """
@@ -22,7 +28,17 @@ import torch
 
 from dgtr.grasp import GraspBatch
 
-__all__ = ["object_penetration", "penetration_energy", "sum_inside"]
+__all__ = ["object_penetration", "penetration_energy", "sum_inside", "penetration_points", "PEN_POINTS",
+           "PEN_SEED"]
+
+PEN_POINTS = 4096
+PEN_SEED = 7919
+
+
+def penetration_points(obj, n: int = PEN_POINTS) -> torch.Tensor:
+    """``(n, 3)`` float64 points of the normalised object (see the module doc); cached
+    by the object (:meth:`ObjectModel.surface_points`)."""
+    return obj.surface_points(n, seed=PEN_SEED)[0].to(torch.float64)
 
 
 def object_penetration(hand, grasps: GraspBatch, object_points: torch.Tensor, *, per_link: bool = False,

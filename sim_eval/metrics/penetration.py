@@ -1,14 +1,11 @@
 """Pen and the ratios built on it (DGTR's protocol), and the judge's object point set.
 
-- **The object point set** (:func:`penetration_points`): 4,096 farthest-point samples
-  of the object's surface (from 8x as many area-uniform samples, seed
-  :data:`PEN_SEED`), normalised object, scaled per grasp. One set per object for every
-  method and every run: the start-penetration gate of the hold test and Pen both use
-  it, through one kernel (:func:`dgtr.hand.penetration.object_penetration`), so a
-  grasp has one penetration number. Its seed is fixed (a metric must not move with
-  ``--seed``) and differs from the observation clouds' (``--seed``, default 0, also
-  :class:`~dgtr.data.torch_dataset.GraspSetDataset`'s default): a method that clears the
-  points it was shown is still measured on points it was not shown.
+- **The object point set** (:func:`~dgtr.hand.penetration.penetration_points`, defined
+  with the kernel): 4,096 farthest-point samples of the object's surface at a fixed
+  seed, normalised object, scaled per grasp. One set per object for every method and
+  every run: the start-penetration gate of the hold test and Pen both use it, through
+  one kernel (:func:`dgtr.hand.penetration.object_penetration`), so a grasp has one
+  penetration number.
 - **Pen**: that maximum penetration depth of the object points into the hand, per
   grasp, in cm (0 if no point is inside the hand). The hold test computes it as
   ``HoldResult.penetration_m``; :func:`pen_cm` converts.
@@ -18,22 +15,13 @@
 from __future__ import annotations
 
 import numpy as np
-import torch
 
-from dgtr.hand.penetration import object_penetration
+from dgtr.hand.penetration import PEN_POINTS, PEN_SEED, object_penetration, penetration_points
 
 __all__ = ["penetration_points", "penetration_cm", "pen_cm", "eta_np", "eta_tb", "PEN_POINTS", "PEN_SEED",
            "NON_PENETRATION_CM"]
 
-PEN_POINTS = 4096
-PEN_SEED = 7919
 NON_PENETRATION_CM = 0.5
-
-
-def penetration_points(obj, n: int = PEN_POINTS) -> torch.Tensor:
-    """``(n, 3)`` float64 points of the normalised object (see the module doc); cached
-    by the object (:meth:`ObjectModel.surface_points`)."""
-    return obj.surface_points(n, seed=PEN_SEED)[0].to(torch.float64)
 
 
 def pen_cm(penetration_m: np.ndarray) -> np.ndarray:

@@ -12,7 +12,7 @@ Pipeline, per call:
    them; DexGraspNet did not clamp).
 2. Penetration gate (torch, batched): Pen's kernel and point set
    (:func:`dgtr.hand.penetration.object_penetration` on
-   :func:`sim_eval.metrics.penetration.penetration_points`, ``protocol.penetration_points``
+   :func:`dgtr.hand.penetration.penetration_points`, ``protocol.penetration_points``
    of them), so the gate and Pen are one number, ``HoldResult.penetration_m``; deeper
    than ``protocol.penetration_gate`` -> ``"penetration"``, no simulation.
 3. Actuator targets (torch, batched): DexGraspNet's squeeze or DexGraspBench's ramp
@@ -38,8 +38,7 @@ import torch
 from dgtr.grasp import GraspBatch, group_by_scale, scale_key
 from dgtr.hand.joints import clamp_joints
 from dgtr.hand.model import HandModel
-from dgtr.hand.penetration import object_penetration
-from sim_eval.metrics.penetration import penetration_points
+from dgtr.hand.penetration import object_penetration, penetration_points
 from sim_eval.physics.protocol import DIRECTION_NAMES, Protocol, get_protocol
 from sim_eval.physics.scene import HoldScene, build_scene
 from sim_eval.physics.simulate import hold_directions
