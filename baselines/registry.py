@@ -30,11 +30,12 @@ import importlib
 import importlib.metadata as md
 import inspect
 import re
+from typing import NamedTuple
 
 from baselines.method import GraspMethod, MethodError
 
 __all__ = ["register", "register_lazy", "get_method_class", "build_method", "available_methods",
-           "parse_method_specs", "MethodSpec", "ENTRY_POINT_GROUP"]
+           "parse_method_specs", "parse_value", "MethodSpec", "ENTRY_POINT_GROUP"]
 
 ENTRY_POINT_GROUP = "dgtr_bench.methods"
 _LABEL = re.compile(r"^[A-Za-z_][A-Za-z0-9_.\-]*$")
@@ -95,18 +96,22 @@ def _import(target: str, what: str) -> type[GraspMethod]:
     return cls
 
 
+def _target(entry) -> str:
+    """``"module:Class"`` of a registry entry (a class or a lazy string)."""
+    return entry if isinstance(entry, str) else f"{entry.__module__}:{entry.__qualname__}"
+
+
 def get_method_class(spec: str) -> type[GraspMethod]:
     """The class for a registered name, an entry point's name, or ``module:Class``."""
     if ":" in spec:
         return _import(spec, f"method {spec!r}")
     entry = _REGISTRY.get(spec)
-    eps = _entry_points()
-    if spec in eps:
-        if entry is not None and entry != eps[spec] and not (isinstance(entry, type) and
-                                                             f"{entry.__module__}:{entry.__qualname__}" == eps[spec]):
-            raise MethodError(f"method {spec!r}: the entry point {eps[spec]!r} ({ENTRY_POINT_GROUP}) collides "
-                              f"with the built-in {entry!r}; rename one")
-        entry = entry or eps[spec]
+    installed = _entry_points().get(spec)
+    if installed is not None:
+        if entry is not None and _target(entry) != installed:
+            raise MethodError(f"method {spec!r}: the entry point {installed!r} ({ENTRY_POINT_GROUP}) collides "
+                              f"with the built-in {_target(entry)!r}; rename one")
+        entry = entry or installed
     if entry is None:
         close = difflib.get_close_matches(spec, available_methods(), n=3)
         hint = f" Did you mean {', '.join(close)}?" if close else ""
@@ -125,16 +130,15 @@ def build_method(spec: str, options: dict | None = None, *, dataset=None) -> Gra
     that declare ``needs_dataset``."""
     cls = get_method_class(spec)
     options = dict(options or {})
-    params = inspect.signature(cls.__init__).parameters
-    takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
-    accepted = [n for n, p in params.items() if n not in ("self", "dataset")
-                and p.kind in (inspect.Parameter.KEYWORD_ONLY, inspect.Parameter.POSITIONAL_OR_KEYWORD)]
+    params = [p for n, p in inspect.signature(cls.__init__).parameters.items() if n not in ("self", "dataset")
+              and p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    accepted = [p.name for p in params]
+    takes_any = any(p.kind is p.VAR_KEYWORD for p in inspect.signature(cls.__init__).parameters.values())
     unknown = sorted(set(options) - set(accepted)) if not takes_any else []
     if unknown or "dataset" in options:
         raise MethodError(f"method {spec!r}: unknown option(s) {', '.join(unknown or ['dataset'])}; "
                           f"it accepts {', '.join(accepted) or 'none'}")
-    missing = [n for n, p in params.items() if n not in ("self", "dataset") and p.default is p.empty
-               and p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD) and n not in options]
+    missing = [p.name for p in params if p.default is p.empty and p.name not in options]
     if missing:
         raise MethodError(f"method {spec!r}: missing option(s) {', '.join(missing)} "
                           f"(give them as --method-arg LABEL.{missing[0]}=VALUE)")
@@ -153,20 +157,17 @@ def build_method(spec: str, options: dict | None = None, *, dataset=None) -> Gra
     return method
 
 
-class MethodSpec(tuple):
-    """``(label, spec, options)`` of one ``--methods`` entry."""
+class MethodSpec(NamedTuple):
+    """One ``--methods`` entry: its label, spec and constructor options."""
 
-    __slots__ = ()
-
-    def __new__(cls, label: str, spec: str, options: dict):
-        return super().__new__(cls, (label, spec, options))
-
-    label = property(lambda self: self[0])
-    spec = property(lambda self: self[1])
-    options = property(lambda self: self[2])
+    label: str
+    spec: str
+    options: dict
 
 
-def _literal(value: str):
+def parse_value(value: str):
+    """A command-line value: a Python literal where it parses (``3``, ``False``,
+    ``'cuda'``), else the bare string (``--method-arg``, ``--set``)."""
     try:
         return ast.literal_eval(value)
     except (ValueError, SyntaxError):
@@ -208,7 +209,7 @@ def parse_method_specs(methods: str, method_args: list[str] | None = None) -> li
                               f"({', '.join(seen)})")
         if option in seen[label].options:
             raise MethodError(f"--method-arg {arg!r}: {label}.{option} is given twice")
-        seen[label].options[option] = _literal(value)
+        seen[label].options[option] = parse_value(value)
     return out
 
 

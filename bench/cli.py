@@ -5,7 +5,6 @@ Subcommands register in :data:`COMMANDS` (name -> (help, add_arguments, run)).
 from __future__ import annotations
 
 import argparse
-import ast
 import csv
 import os
 import sys
@@ -118,17 +117,16 @@ def _run_run(args: argparse.Namespace) -> int:
 
 
 def parse_overrides(items: list[str]) -> dict:
-    """``["kp=1000", "cone=pyramidal"]`` -> ``{"kp": 1000, "cone": "pyramidal"}``: values are
-    Python literals where they parse, bare strings otherwise (``--set FIELD=VALUE``)."""
+    """``["kp=1000", "cone=pyramidal"]`` -> ``{"kp": 1000, "cone": "pyramidal"}`` (``--set
+    FIELD=VALUE``; values as :func:`baselines.registry.parse_value` reads them)."""
+    from baselines.registry import parse_value
+
     out = {}
     for item in items:
         key, eq, value = item.partition("=")
         if not eq or not key:
             raise ValueError(f"--set {item!r}: expected FIELD=VALUE")
-        try:
-            out[key] = ast.literal_eval(value)
-        except (ValueError, SyntaxError):
-            out[key] = value
+        out[key] = parse_value(value)
     return out
 
 

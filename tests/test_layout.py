@@ -6,8 +6,6 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
-import pytest
-
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("dgtr", "sim_eval", "baselines", "bench")
 
@@ -170,10 +168,13 @@ def test_the_checker_sees_a_wrong_arrow(tmp_path):
     assert deps == ["bench.run"] and layer_of("bench.run") > layer_of("dgtr.data.probe")
 
 
-@pytest.mark.parametrize("module", sorted(m for m in MODULES if not m.startswith("bench")))
-def test_library_modules_import_without_output(module, capfd):
-    import importlib
+def test_library_modules_import_without_output():
+    # a fresh interpreter: in this one, other tests have imported most modules already
+    import subprocess
+    import sys
 
-    importlib.import_module(module)
-    out, err = capfd.readouterr()
-    assert out == "" and err == "", f"importing {module} printed: {out or err}"
+    names = sorted(m for m in MODULES if not m.startswith("bench"))
+    code = "import importlib, sys\nfor m in sys.argv[1:]:\n    importlib.import_module(m)\n"
+    r = subprocess.run([sys.executable, "-c", code, *names], capture_output=True, text=True, cwd=ROOT, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout == "" and r.stderr == "", f"importing the library printed: {(r.stdout + r.stderr)[-2000:]}"
