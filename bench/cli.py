@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import json
 import os
 import sys
 from pathlib import Path
@@ -101,6 +102,10 @@ def _add_run(p: argparse.ArgumentParser) -> None:
     p.add_argument("--grasps-per-object", type=positive_int, default=None, metavar="K",
                    help="keep the first K grasps a method returns per (object, scale) (default: all)")
     p.add_argument("--max-objects", type=positive_int, default=None, metavar="N", help="the first N objects by code")
+    p.add_argument("--objects", default=None, metavar="CODE,...|@FILE[:KEY]",
+                   help="only these objects: comma-separated codes, or @FILE: a text file of codes (one per line) "
+                        "or a JSON list; @FILE:KEY takes a JSON object's list, e.g. @runs/dgtr/split.json:val "
+                        "(a training run's validation objects)")
     p.add_argument("--seed", type=seed_int, default=0,
                    help="seeds the observation point clouds and every method's sampling (default 0)")
     p.add_argument("--workers", type=positive_int, default=None, help="simulation processes (default: all cores)")
@@ -112,6 +117,34 @@ def _add_run(p: argparse.ArgumentParser) -> None:
                         "are kept); a different command is refused unless --force")
     p.add_argument("--force", action="store_true",
                    help="if --out holds another command's run (or a malformed one), delete its files and start over")
+
+
+def parse_objects(text: str | None) -> list[str] | None:
+    """``--objects``: ``a,b`` / ``@codes.txt`` / ``@list.json`` / ``@split.json:val`` -> codes."""
+    if text is None:
+        return None
+    if not text.startswith("@"):
+        codes = [c.strip() for c in text.split(",") if c.strip()]
+    else:
+        path, _, key = text[1:].partition(":")
+        body = Path(path).read_text()  # OSError -> exit 1, naming the file
+        if path.endswith(".json"):
+            try:
+                doc = json.loads(body)
+            except json.JSONDecodeError as e:
+                raise UsageError(f"--objects {text}: not valid JSON ({e})") from None
+            if key:
+                if not isinstance(doc, dict) or key not in doc:
+                    raise UsageError(f"--objects {text}: {path} has no key {key!r}")
+                doc = doc[key]
+            if not isinstance(doc, list) or not all(isinstance(c, str) for c in doc):
+                raise UsageError(f"--objects {text}: expected a JSON list of object codes")
+            codes = doc
+        else:
+            codes = [line.strip() for line in body.splitlines() if line.strip() and not line.startswith("#")]
+    if not codes:
+        raise UsageError(f"--objects {text}: no object codes")
+    return codes
 
 
 def _run_run(args: argparse.Namespace) -> int:
@@ -127,6 +160,7 @@ def _run_run(args: argparse.Namespace) -> int:
     rows = run_benchmark(dataset=args.dataset, methods=methods, protocol=args.protocol,
                          protocol_overrides=parse_overrides(args.overrides),
                          grasps_per_object=args.grasps_per_object, max_objects=args.max_objects,
+                         objects=parse_objects(args.objects),
                          seed=args.seed, workers=args.workers, batch_objects=args.batch_objects, out=args.out,
                          force=args.force, progress=sys.stderr.isatty())
     print(" | ".join(SUMMARY_COLUMNS))
@@ -434,9 +468,15 @@ def _run_train(args: argparse.Namespace) -> int:
     cfg = TrainConfig.from_toml(args.config) if args.config else TrainConfig.default()
     cfg = cfg.override(args.overrides)
     args._resume_hint = f"checkpoints are kept in {args.out}; rerun the same command to resume"
-    model = Trainer(cfg, args.out, progress=sys.stderr.isatty(),
-                    log=lambda line: print(line, file=sys.stderr, flush=True)).run()
-    print(f"wrote {model} (config {args.out / 'config.toml'}, losses {args.out / 'losses.csv'})")
+    trainer = Trainer(cfg, args.out, progress=sys.stderr.isatty(),
+                      log=lambda line: print(line, file=sys.stderr, flush=True))
+    model = trainer.run()
+    if trainer.rank == 0:
+        print(f"wrote {model} (config {args.out / 'config.toml'}, losses {args.out / 'losses.csv'})")
+    if trainer.world > 1:
+        import torch.distributed
+
+        torch.distributed.destroy_process_group()
     return 0
 
 

@@ -82,13 +82,15 @@ def dataset_digest(ds, codes: list[str]) -> str:
 
 def run_benchmark(*, dataset: str, methods: list[MethodSpec], protocol: str = "dexgraspnet",
                   protocol_overrides: dict | None = None, grasps_per_object: int | None = None,
-                  max_objects: int | None = None, seed: int = 0, workers: int | None = None,
-                  batch_objects: int = 8, out: str | Path, force: bool = False,
+                  max_objects: int | None = None, objects: list[str] | None = None, seed: int = 0,
+                  workers: int | None = None, batch_objects: int = 8, out: str | Path, force: bool = False,
                   progress: bool = True, log=None) -> list[dict]:
     """Run the benchmark (see the module doc); returns the summary rows (also written).
 
     ``methods``: :class:`MethodSpec` s (``baselines.registry.parse_method_specs``).
     ``grasps_per_object``: keep the first K grasps of each (object, scale).
+    ``objects``: only these object codes (e.g. a training run's validation split); every
+    code must be in the dataset. ``max_objects`` then keeps the first N of them.
     ``force``: discard a different (or malformed) run found in ``out`` and start over.
     ``log``: called with one-line notes (resuming, already complete); default: stderr.
     """
@@ -108,7 +110,14 @@ def run_benchmark(*, dataset: str, methods: list[MethodSpec], protocol: str = "d
     if len(set(labels)) != len(labels):
         raise UsageError(f"methods: duplicate labels in {labels}")
     built: list[GraspMethod] = [build_method(m.spec, m.options, dataset=ds) for m in methods]  # fail before work
-    codes = ds.codes[:max_objects] if max_objects else ds.codes
+    codes = ds.codes
+    if objects is not None:
+        unknown = sorted(set(objects) - set(codes))
+        if unknown:
+            raise UsageError(f"objects: {len(unknown)} code(s) not in {dataset}: {', '.join(unknown[:5])}"
+                             f"{' ...' if len(unknown) > 5 else ''}")
+        codes = [c for c in codes if c in set(objects)]
+    codes = codes[:max_objects] if max_objects else codes
     if not codes:
         raise UsageError(f"{dataset}: no objects to evaluate")
     batches = [codes[s:s + batch_objects] for s in range(0, len(codes), batch_objects)]

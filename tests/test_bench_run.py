@@ -118,3 +118,22 @@ def test_summary_aggregates_match_the_per_grasp_and_per_object_files(run_dir):
     for k in ("delta_t", "delta_r", "delta_q"):  # averaged over objects, not grasps
         assert float(s[k]) == pytest.approx(np.mean([float(r[k]) for r in o]), abs=1e-3)
         assert float(s[k]) >= 100 / 16 - 1e-9
+
+
+def test_objects_option_selects_codes(fixture_root, tmp_path, capsys):
+    """``--objects`` keeps only the named codes (list, text file, JSON split key); unknown
+    codes and empty lists are refused with one line."""
+    from dgtr.data.specs import open_dataset
+
+    codes = open_dataset(f"dexgraspnet:{fixture_root}").codes
+    (tmp_path / "split.json").write_text(json.dumps({"train": codes[:-1], "val": codes[-1:]}))
+    out = tmp_path / "o"
+    assert main(["run", "--dataset", f"dexgraspnet:{fixture_root}", "--methods", "gt", "--grasps-per-object", "1",
+                 "--objects", f"@{tmp_path / 'split.json'}:val", "--workers", "1", "--out", str(out),
+                 "--set", "hold_time=0.2"]) == 0
+    assert {r["object"] for r in csv.DictReader((out / "objects.csv").open())} == {codes[-1]}
+    for objects, needle in (("nope", "not in"), (f"@{tmp_path / 'split.json'}:test", "no key"), (",", "no object")):
+        rc = main(["run", "--dataset", f"dexgraspnet:{fixture_root}", "--methods", "gt", "--objects", objects,
+                   "--out", str(tmp_path / "x")])
+        err = capsys.readouterr().err
+        assert rc == 2 and needle in err and err.count("\n") == 1, err

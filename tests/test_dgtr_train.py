@@ -128,6 +128,18 @@ def test_bench_train_and_run_dgtr(fx, tmp_path, capsys):
     n_obs = len({r["scale"] for r in csv.DictReader((run / "grasps.csv").open()) if r["method"] == "gt"})
     assert int(rows["dgtr"]["n_grasps"]) == 4 * n_obs  # N = 4 queries per (object, scale)
     assert int(rows["star"]["n_grasps"]) == 2 * n_obs  # DGTR*: the top 2
+    # the picture: the same method, judged and drawn headless
+    from bench.picture import main as picture
+
+    png = tmp_path / "p.png"
+    assert picture(["--dataset", f"dexgraspnet:{fx}", "--method", "dgtr", "--method-arg", f"dgtr.checkpoint={model}",
+                    "--method-arg", "dgtr.tta_steps=2", "--objects", "1", "--workers", "1", "--set", "hold_time=0.2",
+                    "--out", str(png)]) == 0
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # an unknown TTA option is refused naming the options
+    rc = main(["run", "--dataset", f"dexgraspnet:{fx}", "--methods", "dgtr", "--method-arg", f"dgtr.checkpoint={model}",
+               "--method-arg", "dgtr.tta_stepz=2", "--out", str(tmp_path / "bad")])
+    assert rc == 1 and "tta_steps" in capsys.readouterr().err
 
 
 def test_bad_checkpoints(fx, tmp_path, capsys):
@@ -141,3 +153,93 @@ def test_bad_checkpoints(fx, tmp_path, capsys):
                "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err
     assert rc == 1 and err.count("\n") == 1 and "config.json" in err
+
+
+def test_torchrun_two_gloo_ranks_equal_one_process(fx, tmp_path):
+    """``torchrun --nproc_per_node=2`` (gloo, CPU) trains to the single-process weights:
+    each rank's share of the batch, its loss scaled by its share of the matched pairs,
+    DDP's averaged gradient (no BatchNorm, no dropout: they see per-rank batches)."""
+    import os
+    import socket
+    import subprocess
+    import sys
+
+    from baselines.checkpoint import load_checkpoint
+
+    cfg = tiny(fx, "model.sa_batch_norm=false", "model.dropout=0.0", "train.batch_size=4", "train.val_objects=0")
+    cfg.dump_toml(tmp_path / "c.toml")
+    Trainer(cfg, tmp_path / "one", progress=False, log=lambda _: None).run()
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    for k in ("WORLD_SIZE", "RANK", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT"):
+        env.pop(k, None)
+    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nnodes=1", "--nproc_per_node=2",
+                        "--master_addr=127.0.0.1", f"--master_port={port}", "-m", "bench", "train", "dgtr",
+                        "--config", str(tmp_path / "c.toml"), "--out", str(tmp_path / "two")],
+                       capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert r.stdout.count("wrote ") == 1  # rank 0 alone reports (and writes)
+    # the same losses step by step (global-batch means on rank 0's log), within float noise
+    rows = [list(csv.DictReader((tmp_path / run / "losses.csv").open())) for run in ("one", "two")]
+    assert len(rows[0]) == len(rows[1]) >= 3  # epoch ends and stage boundaries
+    for a, b in zip(*rows):
+        assert a["stage"] == b["stage"]
+        for k in (k for k in a if k.startswith("loss")):
+            assert (a[k] == "") == (b[k] == ""), (a["step"], k)
+            if a[k]:
+                assert float(b[k]) == pytest.approx(float(a[k]), rel=1e-3, abs=1e-7), (a["step"], k)
+    # and the same weights, up to Adam's lr-sized steps on parameters whose gradient is float noise
+    _, one = load_checkpoint(tmp_path / "one" / "model", method="dgtr")
+    _, two = load_checkpoint(tmp_path / "two" / "model", method="dgtr")
+    assert one.keys() == two.keys()
+    close = [float(((one[k] - two[k]).abs() < 1e-5).float().mean()) for k in one if one[k].is_floating_point()]
+    assert sum(close) / len(close) > 0.95
+
+
+@pytest.fixture(scope="module")
+def tiny_model(fx, tmp_path_factory):
+    out = tmp_path_factory.mktemp("tiny")
+    Trainer(tiny(fx, "train.dmt_steps=1", "train.smw_steps=0", "train.smpt_steps=0"), out, progress=False,
+            log=lambda _: None).run()
+    return out / "model"
+
+
+def test_bad_clouds_are_reported_per_observation(tiny_model, capsys):
+    """A cloud with NaNs, or with fewer points than the first set-abstraction layer
+    needs, gets no grasps and one stderr line; the other observations are predicted."""
+    from baselines.method import Observation
+    from dgtr.model.method import DGTRMethod
+
+    m = DGTRMethod(checkpoint=tiny_model, tta=False)
+    g = torch.Generator().manual_seed(0)
+    good = (torch.rand(128, 3, generator=g) - 0.5) * 0.1
+    nan = good.clone()
+    nan[5, 1] = float("nan")
+    obs = [Observation(code=c, scale=1.0, points=p, normals=torch.zeros_like(p))
+           for c, p in (("ok", good), ("nan", nan), ("short", good[:20]), ("ok2", good.flip(0)))]
+    out = m.predict(obs, seed=0)
+    assert [len(o) for o in out] == [4, 0, 0, 4]
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 2 and "nan" in err[0] and "non-finite" in err[0] and "short" in err[1] and "(20, 3)" in err[1]
+
+
+def test_checkpoint_of_another_architecture_is_refused(tiny_model, tmp_path):
+    import shutil
+
+    from baselines.method import MethodError
+    from dgtr.model.method import DGTRMethod
+
+    other = tmp_path / "other"
+    shutil.copytree(tiny_model, other)
+    doc = json.loads((other / "config.json").read_text())
+    doc["config"]["model"]["d_model"] = 64  # the weights are d_model 32
+    (other / "config.json").write_text(json.dumps(doc))
+    with pytest.raises(MethodError, match="do not fit"):
+        DGTRMethod(checkpoint=other)
+    (other / "weights.pt").write_bytes(b"\x00" * 64)  # corrupt
+    from dgtr.errors import DataError
+
+    with pytest.raises(DataError, match="weights.pt"):  # exit 1, naming the file
+        DGTRMethod(checkpoint=other)

@@ -11,8 +11,10 @@ Options (``--method-arg LABEL.KEY=VALUE``):
   scores the raw network.
 - ``top_k`` (default ``None``): DGTR* -- keep the ``k`` best of the ``N`` grasps per
   observation by contact points and penetration (:mod:`dgtr.model.selection`).
-- ``device`` (default ``"cpu"``; ``"cuda"`` when present), ``tta_steps`` (the TTA
-  config's ``steps``).
+- ``device`` (default ``"cpu"``; ``"cuda"`` when present).
+- ``tta_<field>``: any field of :class:`~dgtr.model.tta.TTAConfig`, e.g. ``tta_steps=50``,
+  ``tta_tau=0.02``, ``tta_distance="vanilla"``, ``tta_moderate_translation=False`` (the
+  AB-TTA ablation's switches).
 
 An observation the network cannot use (non-finite points, fewer points than the first
 set-abstraction layer needs) gets no grasps and one line on stderr; the run goes on.
@@ -61,8 +63,21 @@ class DGTRMethod(GraspMethod):
     name = "dgtr"
 
     def __init__(self, *, checkpoint: str | Path | None = None, tta: bool = True, top_k: int | None = None,
-                 device: str = "cpu", tta_steps: int | None = None) -> None:
+                 device: str = "cpu", **tta_fields) -> None:
+        import dataclasses
+
         from dgtr.hand.model import HandModel
+        from dgtr.model.tta import TTAConfig
+
+        known = {f"tta_{f.name}": f.name for f in dataclasses.fields(TTAConfig)}
+        unknown = sorted(set(tta_fields) - set(known))
+        if unknown:
+            raise MethodError(f"dgtr: unknown option(s) {unknown}; the options are checkpoint, tta, top_k, device "
+                              f"and {', '.join(sorted(known))}")
+        try:
+            self.tta_config = TTAConfig(**{known[k]: v for k, v in tta_fields.items()})
+        except (TypeError, ValueError) as e:
+            raise MethodError(f"dgtr: {e}") from None
 
         self.checkpoint = Path(checkpoint) if checkpoint is not None else SHIPPED_CHECKPOINT
         if not (self.checkpoint / "weights.pt").is_file():
@@ -71,7 +86,7 @@ class DGTRMethod(GraspMethod):
             raise MethodError(f"top_k: expected a positive integer or None, got {top_k!r}")
         self.device = torch.device(device)
         self.model, self.config = load_dgtr(self.checkpoint, device=self.device)
-        self.tta, self.top_k, self.tta_steps = bool(tta), top_k, tta_steps
+        self.tta, self.top_k = bool(tta), top_k
         self.hand = HandModel(n_surface_points=1024).to(device=self.device)
 
     def describe(self) -> dict:
@@ -101,7 +116,7 @@ class DGTRMethod(GraspMethod):
 
     def predict(self, observations: Sequence[Observation], *, seed: int) -> list[GraspBatch]:
         from dgtr.model.selection import select_top_k
-        from dgtr.model.tta import TTAConfig, ab_tta
+        from dgtr.model.tta import ab_tta
 
         torch.manual_seed(seed)
         clouds = [self._cloud(o) for o in observations]
@@ -115,8 +130,7 @@ class DGTRMethod(GraspMethod):
         full = [observations[i].points.to(self.device, torch.float32) for i in ok]
         per_grasp = torch.stack([full[j] for j in owner.tolist()])  # (G, P, 3)
         if self.tta:
-            cfg = TTAConfig() if self.tta_steps is None else TTAConfig(steps=self.tta_steps)
-            grasps = ab_tta(self.hand, grasps, per_grasp, cfg)
+            grasps = ab_tta(self.hand, grasps, per_grasp, self.tta_config)
         keep = torch.arange(len(grasps))
         if self.top_k is not None:
             keep = select_top_k(self.hand, grasps, per_grasp, owner, k=self.top_k)

@@ -18,6 +18,14 @@ at each stage boundary and at the end) holds the model, the optimiser's tensors,
 recorded matching and the step, in :mod:`baselines.checkpoint`'s format (a flat dict of
 tensors loaded with ``weights_only=True``: no pickled code).
 
+Multi-GPU (or multi-process CPU) training is ``torchrun``'s: ``torchrun --nproc_per_node=K
+-m bench train dgtr ...`` runs K ranks under :class:`~torch.nn.parallel.DistributedDataParallel`
+(NCCL on CUDA, gloo on the CPU). Every rank takes the same global batch of step ``s`` and
+keeps its share (``items[rank::K]``); each rank's loss is scaled by its share of the
+global number of matched pairs, so the averaged gradient is the single-process one
+(exactly, without BatchNorm and dropout, which see per-rank batches and per-rank random
+streams). Rank 0 alone writes the run folder; the others wait for it at each checkpoint.
+
 Outputs under ``out``: ``config.toml`` (every number of the run), ``losses.csv`` (every
 loss term, train and validation, per epoch), ``checkpoints/step-<s>/``, ``last`` (the
 newest checkpoint's name) and, at the end, ``model/`` (weights only: what ships).
@@ -106,11 +114,18 @@ class Trainer:
         from dgtr.model.dgtr import build_dgtr
         from dgtr.model.matcher import HungarianMatcher
 
-        self.cfg, self.out, self.progress, self.log = config, Path(out), progress, log
+        self.cfg, self.out = config, Path(out)
         t = config.train
         if t.threads:
             torch.set_num_threads(t.threads)
+        self.rank, self.world = _init_distributed(t.device)
+        self.progress = progress and self.rank == 0
+        self.log = log if self.rank == 0 else (lambda _msg: None)
         self.device = torch.device(t.device)
+        if self.device.type == "cuda" and self.world > 1:
+            self.device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", 0)))
+        if t.batch_size < self.world:
+            raise UsageError(f"train.batch_size: {t.batch_size} is smaller than the {self.world} ranks")
         ds = open_dataset(t.dataset)
         train_codes, val_codes = split_by_object(ds.codes, t.val_objects)
         self.data = GraspSetDataset(ds, n_points=t.n_points, seed=t.seed)
@@ -119,6 +134,12 @@ class Trainer:
         self.split = dict(train=train_codes, val=val_codes)
         torch.manual_seed(t.seed)
         self.model = build_dgtr(config.model).to(self.device)
+        self.net = self.model
+        if self.world > 1:
+            from torch.nn.parallel import DistributedDataParallel
+
+            self.net = DistributedDataParallel(self.model, device_ids=[self.device.index] if self.device.type == "cuda"
+                                               else None)
         self.hand = HandModel(n_surface_points=t.chamfer_points).to(device=self.device)
         w = config.loss
         matcher = HungarianMatcher(w_translation=w.match_translation, w_joints=w.match_joints,
@@ -156,14 +177,17 @@ class Trainer:
         return [self.train_items[i] for i in perm[k * bs:(k + 1) * bs]]
 
     # ------------------------------------------------------------------ one step
-    def _forward(self, items: list[int], *, step: int | None, train: bool):
+    def _forward(self, items: list[int], *, step: int | None, train: bool, share: slice = slice(None)):
+        """The model's outputs and the targets on ``items[share]`` (the rotations of
+        SO(3) augmentation are drawn for the whole step's batch, then shared out)."""
         data = [self.data[i] for i in items]
         targets = _targets(data, self.device)
         if train and self.cfg.train.so3_augment:
             g = torch.Generator().manual_seed(self.cfg.train.seed * 7_000_003 + step)
             targets = rotate_batch(targets, random_rotations(len(targets), g).to(self.device))
+        targets = targets[share]
         points = torch.stack([t["points"] for t in targets])
-        return self.model(points), targets
+        return (self.net if train else self.model)(points), targets
 
     def train_step(self) -> dict[str, float]:
         s = self.step
@@ -175,12 +199,25 @@ class Trainer:
         self.model.train()
         for group in self.opt.param_groups:
             group["lr"] = self.lr_at(s)
-        outputs, targets = self._forward(items, step=s, train=True)
+        share = slice(self.rank, None, self.world)
+        ghost = not items[share]  # a short last batch can leave a rank nothing: it takes part with weight 0
+        if ghost:
+            share = slice(0, 1)
+        outputs, targets = self._forward(items, step=s, train=True, share=share)
+        items = items[share]
         if not self.cfg.train.aux_loss:
             outputs = {k: v for k, v in outputs.items() if k != "aux_outputs"}
         indices = None if stage == "dmt" else [tuple(t.to(self.device) for t in self.matching[i]) for i in items]
         losses = self.criteria[stage](outputs, targets, indices=indices)
         loss = losses["loss"]
+        if self.world > 1:  # this rank's share of the global mean over matched pairs (module doc)
+            mine = torch.tensor([0.0 if ghost else float(sum(len(i) for i, _ in losses["indices"]))],
+                                device=self.device)
+            total = mine.clone()
+            torch.distributed.all_reduce(total)
+            # the criterion divided this rank's sum by max(mine, 1); the global mean divides by total
+            scale = 0.0 if ghost else max(float(mine), 1.0) / max(float(total), 1.0) * self.world
+            loss = loss * scale
         if not torch.isfinite(loss):
             raise DataError(f"step {s} ({stage}): the loss is {float(loss)}; stopping (last checkpoint kept)")
         self.opt.zero_grad(set_to_none=True)
@@ -189,7 +226,14 @@ class Trainer:
             torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.cfg.train.grad_clip)
         self.opt.step()
         self.step += 1
-        return {k: float(v.detach()) for k, v in losses.items() if torch.is_tensor(v) and v.ndim == 0}
+        terms = {k: float(v.detach()) for k, v in losses.items() if torch.is_tensor(v) and v.ndim == 0}
+        if self.world > 1:  # the logged terms are the global batch's means, as in one process
+            keys = sorted(terms)
+            weight = 0.0 if ghost else max(float(mine), 1.0)
+            vec = torch.tensor([terms[k] * weight for k in keys], dtype=torch.float64, device=self.device)
+            torch.distributed.all_reduce(vec)
+            terms = dict(zip(keys, (vec / max(float(total), 1.0)).tolist()))
+        return terms
 
     @torch.no_grad()
     def record_matching(self) -> None:
@@ -238,6 +282,9 @@ class Trainer:
 
     def save(self, *, final: bool = False) -> Path:
         name = f"step-{self.step:07d}"
+        if self.rank != 0:
+            _barrier()
+            return self.out / "checkpoints" / name
         meta = dict(step=self.step, stage=stage_of(max(0, self.step - 1), self.cfg.train),
                     split=self.split, n_matched_items=len(self.matching))
         path = save_checkpoint(self.out / "checkpoints" / name, method=METHOD_NAME, config=self.cfg.to_dict(),
@@ -249,6 +296,7 @@ class Trainer:
             save_checkpoint(self.out / "model", method=METHOD_NAME, config=self.cfg.to_dict(),
                             state_dict={k[6:]: v for k, v in self.state_tensors(optimiser=False).items()},
                             meta=dict(meta, trained_steps=self.step))
+        _barrier()
         return path
 
     def load(self, path: str | Path) -> None:
@@ -286,13 +334,15 @@ class Trainer:
     def run(self) -> Path:
         """Train to ``total_steps`` (resuming when ``out`` holds this run); returns ``out/model``."""
         t = self.cfg.train
-        self.out.mkdir(parents=True, exist_ok=True)
         cfg_path = self.out / "config.toml"
-        if cfg_path.exists() and TrainConfig.from_toml(cfg_path).to_dict() != self.cfg.to_dict():
-            raise UsageError(f"{self.out}: holds a run with another configuration ({cfg_path}); "
-                             "use another --out")
-        self.cfg.dump_toml(cfg_path)
-        (self.out / "split.json").write_text(json.dumps(self.split, indent=1) + "\n")
+        if self.rank == 0:
+            self.out.mkdir(parents=True, exist_ok=True)
+            if cfg_path.exists() and TrainConfig.from_toml(cfg_path).to_dict() != self.cfg.to_dict():
+                raise UsageError(f"{self.out}: holds a run with another configuration ({cfg_path}); "
+                                 "use another --out")
+            self.cfg.dump_toml(cfg_path)
+            (self.out / "split.json").write_text(json.dumps(self.split, indent=1) + "\n")
+        _barrier()
         self.resume_if_possible()
         csv_path = self.out / "losses.csv"
         rows = list(csv.DictReader(csv_path.open())) if csv_path.exists() else []
@@ -323,15 +373,34 @@ class Trainer:
                         last_eval = self.step
                     rows.append(row)
                     acc, n_acc = {}, 0
-                    _write_csv(csv_path, rows)
+                    if self.rank == 0:
+                        _write_csv(csv_path, rows)
                 if self.step % t.checkpoint_every == 0 or boundary:
                     self.save(final=self.step == t.total_steps)
         finally:
             if bar:
                 bar.close()
+        _barrier()
         if not (self.out / "model" / "weights.pt").is_file():
             self.save(final=True)
         return self.out / "model"
+
+
+def _init_distributed(device: str) -> tuple[int, int]:
+    """``(rank, world_size)``: joins ``torchrun``'s process group when ``WORLD_SIZE`` > 1."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return 0, 1
+    import torch.distributed as dist
+
+    if not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if device.startswith("cuda") else "gloo")
+    return dist.get_rank(), dist.get_world_size()
+
+
+def _barrier() -> None:
+    if torch.distributed.is_available() and torch.distributed.is_initialized():
+        torch.distributed.barrier()
 
 
 def _write_csv(path: Path, rows: list[dict]) -> None:

@@ -120,8 +120,9 @@ def _torch_gather(values: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
     return torch.gather(values, 1, flat).reshape(idx.shape + (C,))
 
 
-#: one change each against the fp32 training step with precomputed indices
-VARIANTS = ["torch-gather", "gather-then-project", "no-batchnorm", "bf16-autocast", "bf16-no-batchnorm",
+#: one change each against the fp32 training step with precomputed indices (``fp32``
+#: itself again, measured next to them)
+VARIANTS = ["fp32", "torch-gather", "gather-then-project", "no-batchnorm", "bf16-autocast", "bf16-no-batchnorm",
             "compile-encoder", "compile-encoder-bf16"]
 
 
@@ -173,7 +174,7 @@ def test_setting(benchmark, setting, mode, grouping):
 @pytest.mark.parametrize("setting", ["a", "c"])
 @pytest.mark.benchmark(group="dgtr-speedups")
 def test_speedup(benchmark, setting, variant):
-    """Training steps with precomputed indices, one change each against ``test_setting[*-step-idx]``."""
+    """Training steps with precomputed indices, one change each against ``fp32``."""
     if "compile" in variant and benchmark.disabled:
         pytest.skip("torch.compile takes 0.5-2 minutes: only with --benchmark-enable")
     run = make_cell(setting, "step", "idx", variant, batch=1 if benchmark.disabled else BATCH)
@@ -205,12 +206,16 @@ def round_robin(rounds: int = 5, *, settings=("a", "b", "c"), speedups=("a", "c"
     return [(name, min(wall[name]), statistics.median(wall[name]), min(cpu[name])) for name in runs]
 
 
-if __name__ == "__main__":  # python tests/benchmarks/test_perf_dgtr.py [rounds]
+if __name__ == "__main__":  # python tests/benchmarks/test_perf_dgtr.py [rounds [settings, e.g. ac]]
+    import resource
+
     torch.set_num_threads(2)
     n_rounds = int(sys.argv[1]) if len(sys.argv) > 1 else 5
+    chosen = tuple(sys.argv[2]) if len(sys.argv) > 2 else ("a", "b", "c")
     print(f"batch {BATCH}, {torch.get_num_threads()} threads, torch {torch.__version__}, {n_rounds} rounds, "
           f"load average {os.getloadavg()[0]:.1f}")
     print(f"{'cell':34s} {'min s':>8s} {'median s':>9s} {'cpu s':>8s} {'1/min /s':>9s}")
-    for name, lo, med, cpu_s in round_robin(n_rounds):
+    for name, lo, med, cpu_s in round_robin(n_rounds, settings=chosen, speedups=tuple(c for c in chosen if c in "ac")):
         print(f"{name:34s} {lo:8.3f} {med:9.3f} {cpu_s:8.3f} {1 / lo:9.2f}", flush=True)
-    print(f"load average at the end {os.getloadavg()[0]:.1f}")
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+    print(f"load average at the end {os.getloadavg()[0]:.1f}; peak resident memory {peak:.1f} GiB")

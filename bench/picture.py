@@ -1,0 +1,121 @@
+"""A headless picture of a method's grasps, coloured by what the judge made of them.
+
+    python -m bench.picture --dataset mini:test --method dgtr --objects 4 --out results/dgtr_mini_test/predictions.png
+
+For each of the first ``--objects`` objects (or the codes given), the method predicts
+from the run's observation cloud (:func:`bench.evaluate.observations`, the seed of
+``bench run``), the judge runs the six-direction hold test on every grasp, and one
+panel per view shows the object cloud (grey) with every hand as its surface points,
+coloured by outcome: green, held in all six directions; orange, held in some; red, in
+none (slipped, or refused at the penetration gate); each panel's title counts them.
+Nothing here is a metric: the tables come from ``bench run``.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+COLOURS = {"all": "#1a9850", "some": "#f39c12", "none": "#d73027"}
+VIEWS = ((20, -60), (70, 30))  # (elevation, azimuth) degrees
+
+
+def outcome(held: np.ndarray) -> np.ndarray:
+    """``held (B, 6)`` bool -> ``(B,)`` one of ``"all"``, ``"some"``, ``"none"``."""
+    n = held.sum(1)
+    return np.where(n == held.shape[1], "all", np.where(n > 0, "some", "none"))
+
+
+def draw(panels: list[dict], path: Path, *, title: str) -> None:
+    """``panels``: dicts with ``code``, ``cloud (P, 3)``, ``hands (B, S, 3)``, ``outcome (B,)``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(3.0 * len(VIEWS), 2.8 * len(panels)), dpi=80)
+    for r, p in enumerate(panels):
+        counts = {k: int((p["outcome"] == k).sum()) for k in COLOURS}
+        for c, (elev, azim) in enumerate(VIEWS):
+            ax = fig.add_subplot(len(panels), len(VIEWS), r * len(VIEWS) + c + 1, projection="3d")
+            cl = p["cloud"]
+            ax.scatter(cl[:, 0], cl[:, 1], cl[:, 2], s=0.5, c="#888888", alpha=0.5, linewidths=0)
+            for h, o in zip(p["hands"], p["outcome"]):
+                ax.scatter(h[:, 0], h[:, 1], h[:, 2], s=0.3, c=COLOURS[o], alpha=0.6, linewidths=0)
+            allpts = np.concatenate([cl, p["hands"].reshape(-1, 3)])
+            centre, half = allpts.mean(0), (allpts.max(0) - allpts.min(0)).max() / 2
+            for setter, m in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre):
+                setter(m - half, m + half)
+            ax.view_init(elev=elev, azim=azim)
+            ax.set_axis_off()
+            if c == 0:
+                ax.set_title(f"{p['code']}\nheld 6/6: {counts['all']}, some: {counts['some']}, none: {counts['none']}",
+                             fontsize=7)
+    fig.suptitle(title, fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from baselines.registry import build_method, parse_method_specs
+    from bench.cli import parse_objects, parse_overrides
+    from bench.evaluate import evaluate_object, observations
+    from dgtr.data.specs import open_dataset
+    from dgtr.errors import BenchError
+    from dgtr.grasp import GraspBatch
+    from dgtr.hand.model import HandModel
+    from sim_eval.physics.pool import HoldTestPool
+    from sim_eval.physics.protocol import get_protocol
+
+    ap = argparse.ArgumentParser(prog="python -m bench.picture", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--dataset", default="mini:test", help="dataset spec (default mini:test)")
+    ap.add_argument("--method", default="dgtr", help="one [LABEL=]METHOD, as in bench run --methods")
+    ap.add_argument("--method-arg", dest="method_args", action="append", default=[], metavar="LABEL.KEY=VALUE")
+    ap.add_argument("--objects", default="4", help="how many objects (the first by code), or CODE,... / @FILE[:KEY]")
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
+                    help="override one protocol parameter, as in bench run")
+    ap.add_argument("--seed", type=int, default=0, help="the observation seed (bench run's --seed)")
+    ap.add_argument("--workers", type=int, default=None, help="simulation processes (default: all cores)")
+    ap.add_argument("--out", type=Path, required=True, help="the PNG to write")
+    args = ap.parse_args(argv)
+    try:
+        ds = open_dataset(args.dataset)
+        codes = ds.codes[:int(args.objects)] if args.objects.isdigit() else parse_objects(args.objects)
+        (spec,) = parse_method_specs(args.method, args.method_args)
+        method = build_method(spec.spec, spec.options, dataset=ds)
+        hand = HandModel(n_surface_points=256)
+        proto = get_protocol("dexgraspnet", **parse_overrides(args.overrides))
+        panels = []
+        with HoldTestPool(workers=args.workers) as pool:
+            for code in codes:
+                obj = ds.load_object(code)
+                obs = observations(code, obj, ds.grasps(code, dtype=torch.float64).scale.numpy(), seed=args.seed)
+                obs = obs[:1]  # one scale per object
+                grasps = method.predict(obs, seed=args.seed)[0]
+                if not isinstance(grasps, GraspBatch) or len(grasps) == 0:
+                    print(f"{code}: no grasps", file=sys.stderr)
+                    continue
+                r = evaluate_object(obj, grasps, pool=pool, protocol=proto, hand=hand)
+                with torch.no_grad():
+                    pts = hand.surface_points(hand.link_poses(grasps.to(dtype=hand.dtype)))
+                panels.append(dict(code=code, cloud=obs[0].points.numpy(), hands=pts.numpy(),
+                                   outcome=outcome(np.asarray(r["held"], bool))))
+                print(f"{code}: {len(grasps)} grasps, held in all six directions: "
+                      f"{int((panels[-1]['outcome'] == 'all').sum())}", file=sys.stderr)
+        if not panels:
+            raise BenchError("no object got any grasp: nothing to draw")
+        draw(panels, args.out, title=f"{spec.label} on {args.dataset}: green held 6/6, orange some, red none")
+    except BenchError as e:
+        print(f"bench.picture: {e}", file=sys.stderr)
+        return e.exit_code
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
