@@ -480,6 +480,21 @@ def _run_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_ship(p: argparse.ArgumentParser) -> None:
+    p.add_argument("method", choices=["dgtr"], help="the trained method (dgtr)")
+    p.add_argument("run", type=Path, help="a bench train folder (its model/ holds the final weights)")
+    p.add_argument("--out", type=Path, required=True,
+                   help="the checkpoint folder to write (config.json, float16 weights.pt, config.toml, losses.csv, "
+                        "split.json)")
+
+
+def _run_ship(args: argparse.Namespace) -> int:
+    from dgtr.model.ship import ship
+
+    print(f"wrote {ship(args.run, args.out)}")
+    return 0
+
+
 def _fmt(x, nd: int) -> str:
     return "" if x is None else f"{x:.{nd}f}"
 
@@ -488,6 +503,8 @@ COMMANDS = {
     "inspect": ("show what a dataset folder holds: objects, grasps, scales, problems", _add_inspect, _run_inspect),
     "run": ("evaluate methods on a dataset: MuJoCo six-direction test, Q1, Pen, diversity", _add_run, _run_run),
     "train": ("train a learned method (dgtr: the three DSMT stages; resumable)", _add_train, _run_train),
+    "ship": ("write a shippable checkpoint (float16 weights, config, loss log) from a bench train folder",
+             _add_ship, _run_ship),
     "synth": ("synthesise grasps for meshes (DexGraspNet energy + optimiser), keep those that pass the "
               "six-direction test; writes a DexGraspNet-layout dataset", _add_synth, _run_synth),
     "perf": ("measure where time goes (synth: one optimiser step by energy term; steps: yield against step "

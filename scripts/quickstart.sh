@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Set up (idempotent) and run the main job on the bundled mini benchmark's test split:
-# list its objects, then score its ground-truth grasps ("gt") with the MuJoCo
-# six-direction test, Q1, Pen and diversity (8 grasps per object). Give a DexGraspNet-
-# layout folder as $1 to run on that instead (e.g. ../shared/dexgraspnet_sample).
+# list its objects, then score the shipped DGTR checkpoint (its 16 grasps per object, refined
+# by AB-TTA) next to the ground-truth grasps ("gt", the first 16 per object) with the MuJoCo
+# six-direction test, Q1, Pen and diversity. Give a DexGraspNet-layout folder as $1 to
+# score its ground truth instead (e.g. ../shared/dexgraspnet_sample).
 # --force: the quickstart always starts over (a plain `bench run` would resume, and
 # refuse a folder made by other code).
 set -euo pipefail
@@ -14,5 +15,5 @@ if [ $# -ge 1 ]; then
   bench run --dataset "dexgraspnet:$1" --methods gt --grasps-per-object 8 --out "runs/quickstart-$(basename "$1")" --force
 else
   bench inspect mini --split test
-  bench run --dataset mini:test --methods gt --grasps-per-object 8 --out runs/quickstart --force
+  bench run --dataset mini:test --methods gt,dgtr --grasps-per-object 16 --out runs/quickstart --force
 fi

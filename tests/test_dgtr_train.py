@@ -243,3 +243,23 @@ def test_checkpoint_of_another_architecture_is_refused(tiny_model, tmp_path):
 
     with pytest.raises(DataError, match="weights.pt"):  # exit 1, naming the file
         DGTRMethod(checkpoint=other)
+
+
+def test_ship_stores_float16_weights_that_load_into_the_model(tiny_model, tmp_path):
+    from bench.cli import main
+    from dgtr.model.method import load_dgtr
+
+    dest = tmp_path / "shipped"
+    assert main(["ship", "dgtr", str(tiny_model.parent), "--out", str(dest)]) == 0
+    meta = json.loads((dest / "config.json").read_text())["meta"]
+    assert meta["stored_dtype"] == "float16" and 0 < meta["max_rounding_error"] < 1e-2
+    assert (dest / "config.toml").is_file() and (dest / "losses.csv").is_file()
+    state = torch.load(dest / "weights.pt", weights_only=True)
+    assert all(v.dtype == torch.float16 for v in state.values() if v.is_floating_point())
+    (full, _), (half, _) = load_dgtr(tiny_model), load_dgtr(dest)
+    assert all(p.dtype == torch.float32 for p in half.parameters())
+    pts = torch.rand(2, 128, 3) * 0.1
+    with torch.no_grad():
+        a, b = full(pts), half(pts)
+    assert torch.allclose(a["translation"], b["translation"], atol=1e-3)
+    assert not torch.equal(a["translation"], b["translation"])  # really the rounded weights

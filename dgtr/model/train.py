@@ -27,7 +27,8 @@ global number of matched pairs, so the averaged gradient is the single-process o
 streams). Rank 0 alone writes the run folder; the others wait for it at each checkpoint.
 
 Outputs under ``out``: ``config.toml`` (every number of the run), ``losses.csv`` (every
-loss term, train and validation, per epoch), ``checkpoints/step-<s>/``, ``last`` (the
+loss term, train and validation, per epoch; also ``tensorboard/`` when the
+``tensorboard`` package is installed), ``checkpoints/step-<s>/``, ``last`` (the
 newest checkpoint's name) and, at the end, ``model/`` (weights only: what ships).
 """
 from __future__ import annotations
@@ -353,6 +354,7 @@ class Trainer:
 
             bar = tqdm(total=t.total_steps, initial=self.step, desc="bench train dgtr", unit="step")
         t0, acc, n_acc, last_eval = time.time(), {}, 0, self.step
+        board = _tensorboard(self.out / "tensorboard") if self.rank == 0 else None
         spe = self.steps_per_epoch()
         try:
             while self.step < t.total_steps:
@@ -375,15 +377,31 @@ class Trainer:
                     acc, n_acc = {}, 0
                     if self.rank == 0:
                         _write_csv(csv_path, rows)
+                        if board is not None:
+                            for k, v in row.items():
+                                if isinstance(v, float) and k != "epoch":
+                                    board.add_scalar(k, v, self.step)
                 if self.step % t.checkpoint_every == 0 or boundary:
                     self.save(final=self.step == t.total_steps)
         finally:
             if bar:
                 bar.close()
+            if board is not None:
+                board.close()
         _barrier()
         if not (self.out / "model" / "weights.pt").is_file():
             self.save(final=True)
         return self.out / "model"
+
+
+def _tensorboard(path: Path):
+    """A TensorBoard ``SummaryWriter`` on ``path`` when the ``tensorboard`` package is
+    installed (the same terms as ``losses.csv``), else ``None``."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        return None
+    return SummaryWriter(str(path))
 
 
 def _init_distributed(device: str) -> tuple[int, int]:

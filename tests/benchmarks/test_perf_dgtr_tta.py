@@ -1,41 +1,85 @@
-"""AB-TTA and the criterion, as ratios to one DGTR forward pass (pytest-benchmark, group
-``dgtr-ratios``: run side by side in one session and read the ratios off the table)::
+"""One DGTR forward pass, one training step and AB-TTA per object, read as ratios to the
+forward pass (pytest-benchmark, group ``dgtr-ratios``: run side by side in one session and
+read the ratios off the table)::
 
     python -m pytest tests/benchmarks/test_perf_dgtr_tta.py --benchmark-enable --benchmark-columns=median,rounds
 
+Two model configurations: ``paper`` (the built-in defaults: 4,096 points, centroids
+1024/512/128) and ``shipped`` (``dgtr/model/configs/mini_cpu.toml``: 1,024 points,
+256/128/64, 6-D rotation). The training step is :meth:`Trainer.train_step` of the
+shipped configuration on ``mini:train``: batch 32, DMT (Hungarian matching on every
+decoder layer, the five DMT losses) and SMPT (static matching, + object penetration and
+distance). AB-TTA: 16 grasps on one 4,096-point observation cloud, the default 100 steps.
+
 In the test suite they run once, untimed, on small sizes (``--benchmark-disable``).
 """
+from pathlib import Path
+
 import pytest
 import torch
 
 from dgtr.hand.model import HandModel
+from dgtr.model.config import TrainConfig
 from dgtr.model.dgtr import DGTRConfig, build_dgtr
 from dgtr.model.tta import TTAConfig, ab_tta
 
+SHIPPED = Path(__file__).resolve().parents[2] / "dgtr" / "model" / "configs" / "mini_cpu.toml"
+
+
+def _config(name: str) -> DGTRConfig:
+    return DGTRConfig() if name == "paper" else TrainConfig.from_toml(SHIPPED).model
+
 
 @pytest.fixture(scope="module")
-def model_and_cloud():
+def cloud():
+    return torch.randn(1, 4096, 3) * 0.05
+
+
+@pytest.mark.parametrize("config", ["paper", "shipped"])
+@pytest.mark.benchmark(group="dgtr-ratios")
+def test_forward_batch1(benchmark, cloud, config):
+    torch.manual_seed(0)
+    cfg = _config(config)
+    model = build_dgtr(cfg).eval()
+    pts = cloud[:, :cfg.n_points]
+    with torch.no_grad():
+        out = benchmark(lambda: model(pts))
+    assert out["translation"].shape == (1, cfg.n_queries, 3)
+
+
+@pytest.mark.parametrize("stage", ["dmt", "smpt"])
+@pytest.mark.benchmark(group="dgtr-ratios")
+def test_train_step_shipped_batch32(benchmark, stage, tmp_path, request):
+    from dgtr.model.train import Trainer
+
+    disabled = request.config.getoption("benchmark_disable")
+    cfg = TrainConfig.from_toml(SHIPPED).override(
+        ["train.dmt_steps=1", "train.smw_steps=0", "train.smpt_steps=100", "train.threads=0"]
+        + (["train.batch_size=2"] if disabled else []))
+    trainer = Trainer(cfg, tmp_path, progress=False, log=lambda _: None)
+    if stage == "smpt":
+        trainer.train_step()  # DMT's one step; the next records the matching
+
+        def run():
+            trainer.step = 1
+            return trainer.train_step()
+    else:
+        def run():
+            trainer.step = 0
+            return trainer.train_step()
+    terms = benchmark.pedantic(run, rounds=1 if disabled else 3, iterations=1, warmup_rounds=0 if disabled else 1)
+    assert ("loss_object_penetration" in terms) == (stage == "smpt")
+
+
+@pytest.mark.benchmark(group="dgtr-ratios")
+def test_ab_tta_16_grasps_one_object(benchmark, cloud, request):
     torch.manual_seed(0)
     model = build_dgtr(DGTRConfig()).eval()
-    cloud = torch.randn(1, 4096, 3) * 0.05
-    return model, cloud
-
-
-@pytest.mark.benchmark(group="dgtr-ratios")
-def test_forward_batch1(benchmark, model_and_cloud):
-    model, cloud = model_and_cloud
-    with torch.no_grad():
-        out = benchmark(lambda: model(cloud))
-    assert out["translation"].shape == (1, 16, 3)
-
-
-@pytest.mark.benchmark(group="dgtr-ratios")
-def test_ab_tta_16_grasps_one_object(benchmark, model_and_cloud, request):
-    model, cloud = model_and_cloud
     with torch.no_grad():
         grasps = model.predict_grasps(cloud, torch.ones(1))[0]
     hand = HandModel(n_surface_points=1024)
     disabled = request.config.getoption("benchmark_disable")
     cfg = TTAConfig(steps=2 if disabled else TTAConfig().steps)
-    out = benchmark(lambda: ab_tta(hand, grasps, cloud[0], cfg))
+    out = benchmark.pedantic(lambda: ab_tta(hand, grasps, cloud[0], cfg), rounds=1 if disabled else 3,
+                             iterations=1, warmup_rounds=0)
     assert len(out) == 16

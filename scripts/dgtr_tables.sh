@@ -1,0 +1,52 @@
+#!/usr/bin/env bash
+# The DGTR tables of results/: AB-TTA's settings chosen on the training run's validation
+# objects, then the test table (the paper's Table 2/5 shape: DMT, +SMW, +SMPT, +AB-TTA,
+# DGTR*) next to the ground truth. Usage:
+#
+#   bash scripts/dgtr_tables.sh RUN OUT [val|test|all]
+#
+# RUN: a `bench train dgtr` folder (runs/dgtr_mini: see dgtr/model/weights/dgtr_mini/TRAINING.md);
+# OUT: where the run folders go (results/ for the committed tables). The test table
+# scores RUN's stage checkpoints (DMT's and SMW's last step) and the shipped weights
+# (dgtr/model/weights/dgtr_mini, RUN's final weights as stored). The validation sweep
+# scores $VAL_CHECKPOINT (default RUN/model, the run's final weights).
+set -euo pipefail
+RUN=${1:?a bench train dgtr folder}
+OUT=${2:?an output folder}
+WHAT=${3:-all}
+cd "$(dirname "$0")/.."
+. .venv/bin/activate
+CFG="$RUN/config.toml"
+step() { python - "$CFG" "$1" <<'EOF'
+import sys
+from dgtr.model.config import TrainConfig
+t = TrainConfig.from_toml(sys.argv[1]).train
+print(f"{ {'dmt': t.dmt_steps, 'smw': t.dmt_steps + t.smw_steps}[sys.argv[2]]:07d}")
+EOF
+}
+DMT="$RUN/checkpoints/step-$(step dmt)"
+SMW="$RUN/checkpoints/step-$(step smw)"
+FINAL=dgtr/model/weights/dgtr_mini
+
+if [ "$WHAT" = val ] || [ "$WHAT" = all ]; then
+  # AB-TTA's iterations and tau, on the 10 validation objects of mini:train (never the test split)
+  M="${VAL_CHECKPOINT:-$RUN/model}"
+  bench run --dataset mini:train --objects "@$RUN/split.json:val" --workers 2 --out "$OUT/dgtr_mini_val" \
+    --methods raw=dgtr,tta50=dgtr,tta100=dgtr,tta200=dgtr,tta100_tau2cm=dgtr,tta100_vanilla=dgtr \
+    --method-arg raw.checkpoint="$M" --method-arg raw.tta=False \
+    --method-arg tta50.checkpoint="$M" --method-arg tta50.tta_steps=50 \
+    --method-arg tta100.checkpoint="$M" --method-arg tta100.tta_steps=100 \
+    --method-arg tta200.checkpoint="$M" --method-arg tta200.tta_steps=200 \
+    --method-arg tta100_tau2cm.checkpoint="$M" --method-arg tta100_tau2cm.tta_tau=0.02 \
+    --method-arg tta100_vanilla.checkpoint="$M" --method-arg tta100_vanilla.tta_distance=vanilla
+fi
+
+if [ "$WHAT" = test ] || [ "$WHAT" = all ]; then
+  bench run --dataset mini:test --workers 2 --out "$OUT/dgtr_mini_test" \
+    --methods gt,dmt=dgtr,dmt_smw=dgtr,dmt_smw_smpt=dgtr,dgtr,dgtr_star=dgtr \
+    --method-arg dmt.checkpoint="$DMT" --method-arg dmt.tta=False \
+    --method-arg dmt_smw.checkpoint="$SMW" --method-arg dmt_smw.tta=False \
+    --method-arg dmt_smw_smpt.checkpoint="$FINAL" --method-arg dmt_smw_smpt.tta=False \
+    --method-arg dgtr.checkpoint="$FINAL" \
+    --method-arg dgtr_star.checkpoint="$FINAL" --method-arg dgtr_star.top_k=4
+fi
