@@ -3,13 +3,16 @@
 # objects, then the test table (the paper's Table 2/5 shape: DMT, +SMW, +SMPT, +AB-TTA,
 # DGTR*) next to the ground truth. Usage:
 #
-#   bash scripts/dgtr_tables.sh RUN OUT [val|test|all]
+#   bash scripts/dgtr_tables.sh RUN OUT [val|test-stages|test-final|test|all]   (WORKERS=2)
 #
 # RUN: a `bench train dgtr` folder (runs/dgtr_mini: see dgtr/model/weights/dgtr_mini/TRAINING.md);
 # OUT: where the run folders go (results/ for the committed tables). The test table
 # scores RUN's stage checkpoints (DMT's and SMW's last step) and the shipped weights
 # (dgtr/model/weights/dgtr_mini, RUN's final weights as stored). The validation sweep
-# scores $VAL_CHECKPOINT (default RUN/model, the run's final weights).
+# scores $VAL_CHECKPOINT (default RUN/model, the run's final weights; the committed
+# results/dgtr_mini_val* used VAL_CHECKPOINT=RUN/checkpoints/step-0000720, the DMT
+# checkpoint, scored while SMW and SMPT trained). The tta* rows give every step count
+# explicitly, so they do not depend on TTAConfig's default.
 set -euo pipefail
 RUN=${1:?a bench train dgtr folder}
 OUT=${2:?an output folder}
@@ -37,15 +40,26 @@ if [ "$WHAT" = val ] || [ "$WHAT" = all ]; then
     --method-arg tta50.checkpoint="$M" --method-arg tta50.tta_steps=50 \
     --method-arg tta100.checkpoint="$M" --method-arg tta100.tta_steps=100 \
     --method-arg tta200.checkpoint="$M" --method-arg tta200.tta_steps=200 \
-    --method-arg tta100_tau2cm.checkpoint="$M" --method-arg tta100_tau2cm.tta_tau=0.02 \
-    --method-arg tta100_vanilla.checkpoint="$M" --method-arg tta100_vanilla.tta_distance=vanilla
+    --method-arg tta100_tau2cm.checkpoint="$M" --method-arg tta100_tau2cm.tta_steps=100 --method-arg tta100_tau2cm.tta_tau=0.02 \
+    --method-arg tta100_vanilla.checkpoint="$M" --method-arg tta100_vanilla.tta_steps=100 --method-arg tta100_vanilla.tta_distance=vanilla
+  # the two best changes together
+  bench run --dataset mini:train --objects "@$RUN/split.json:val" --workers 2 --out "$OUT/dgtr_mini_val_extra" \
+    --methods tta200_tau2cm=dgtr --method-arg tta200_tau2cm.checkpoint="$M" \
+    --method-arg tta200_tau2cm.tta_steps=200 --method-arg tta200_tau2cm.tta_tau=0.02
 fi
 
-if [ "$WHAT" = test ] || [ "$WHAT" = all ]; then
-  bench run --dataset mini:test --workers 2 --out "$OUT/dgtr_mini_test" \
-    --methods gt,dmt=dgtr,dmt_smw=dgtr,dmt_smw_smpt=dgtr,dgtr,dgtr_star=dgtr \
+if [ "$WHAT" = test-stages ] || [ "$WHAT" = test ] || [ "$WHAT" = all ]; then
+  # the reference row and the two earlier stages (raw network)
+  bench run --dataset mini:test --workers "${WORKERS:-2}" --out "$OUT/dgtr_mini_test_stages" \
+    --methods gt,dmt=dgtr,dmt_smw=dgtr \
     --method-arg dmt.checkpoint="$DMT" --method-arg dmt.tta=False \
-    --method-arg dmt_smw.checkpoint="$SMW" --method-arg dmt_smw.tta=False \
+    --method-arg dmt_smw.checkpoint="$SMW" --method-arg dmt_smw.tta=False
+fi
+
+if [ "$WHAT" = test-final ] || [ "$WHAT" = test ] || [ "$WHAT" = all ]; then
+  # the shipped weights: raw, + AB-TTA (the default dgtr row), DGTR* (top 4 of 16 after AB-TTA)
+  bench run --dataset mini:test --workers "${WORKERS:-2}" --out "$OUT/dgtr_mini_test" \
+    --methods dmt_smw_smpt=dgtr,dgtr,dgtr_star=dgtr \
     --method-arg dmt_smw_smpt.checkpoint="$FINAL" --method-arg dmt_smw_smpt.tta=False \
     --method-arg dgtr.checkpoint="$FINAL" \
     --method-arg dgtr_star.checkpoint="$FINAL" --method-arg dgtr_star.top_k=4

@@ -28,8 +28,8 @@ What the paper fixes (as this project reads it, and this module takes as given):
 weights ``alpha = (5, 3, 5)``; the generalised distance over keypoints near the object
 in the coarse *or* the current grasp; translation moderation (the palm translation is
 not updated by default, the rotation and joints are). What it leaves open, and what is
-chosen here provisionally (every one is a :class:`TTAConfig` field; the trainer picks
-them on a validation split):
+chosen here (every one is a :class:`TTAConfig` field, and a ``tta_<field>`` option of
+``bench run``'s ``dgtr``):
 
 - **Keypoints**: the 140 contact candidates (palmar surface points of the finger and
   thumb links). They lie on the hand's surface, so ``d_k -> 0`` means touching; the
@@ -50,10 +50,20 @@ them on a validation split):
   the hand to 9.4 mm (from 5.5) instead of lifting it out.
 - **tau = 1 cm**: the judge's contact threshold (:data:`sim_eval.metrics.q1.CONTACT_THRESHOLD`),
   about twice the spacing of a 4,096-point cloud of a DexGraspNet-sized object.
-- **Optimiser**: Adam, ``steps = 100``, per-parameter learning rates ``lr_joints = 5e-3``
+- **Optimiser**: Adam, ``steps = 200``, per-parameter learning rates ``lr_joints = 5e-3``
   rad, ``lr_rotation = 1e-3`` rad, ``lr_translation = 1e-3`` m: Adam moves each
   coordinate by at most about its lr per step, so 100 steps can flex a joint ~0.5 rad
   (a fingertip ~1-2 cm: enough to undo a 5-8 mm push) and turn the palm ~0.1 rad.
+
+The step count and tau were chosen on validation: the shipped model's DMT checkpoint on
+the 10 validation objects of ``mini:train`` (160 grasps; ``scripts/dgtr_tables.sh ... val``,
+``results/dgtr_mini_val/``), judged by the ``dexgraspnet`` protocol. success_any /
+success_all / eta_np: raw 1.9 / 1.9 / 3.1; 50 steps 17.5 / 11.9 / 22.5; 100 steps 26.3 /
+22.5 / 30.6; **200 steps 36.3 / 33.8 / 41.3**; 100 steps with tau 2 cm 26.9 / 26.3 / 27.5;
+200 steps with tau 2 cm 35.6 / 35.0 / 35.6 (Q1 0.07 against 0.04: a tie on success, worse
+on eta_np, so tau stays 1 cm); the vanilla distance at 100 steps 24.4 / 20.6 / 30.6,
+below the generalised one. More steps kept helping up to 200; 400 was not tried (the
+cost is linear in steps).
 - **Rotation**: an axis-angle delta ``omega (B, 3)`` in the palm frame, ``R = R_coarse
   Exp(omega)``, starting at 0: always a proper rotation, no re-normalisation, and the
   step size is an angle.
@@ -69,8 +79,8 @@ Invalid grasps (:meth:`GraspBatch.valid_mask` false) come back unchanged. The wo
 on the hand's device and dtype; the grasps and points must be on that device. Each step
 costs one hand-vs-cloud signed-distance pass (:func:`penetration_energy`) and one
 nearest-point search per grasp: 8-10 ms per grasp and step on one CPU thread for a
-4,096-point cloud, linear in grasps (100 steps: 13 s for 16 grasps, 323 s for 16 grasps
-of each of 20 objects).
+4,096-point cloud, linear in grasps and steps (100 steps: 13 s for 16 grasps, 323 s for
+16 grasps of each of 20 objects; the default 200 steps twice that).
 
 Shapes: ``B`` grasps, ``P`` cloud points, ``K`` keypoints.
 """
@@ -106,7 +116,7 @@ class TTAConfig:
     alpha_dist: float = 3.0  # alpha_2
     alpha_spen: float = 5.0  # alpha_3
     tau: float = 0.01  # m: a keypoint this close to the cloud is "in contact"
-    steps: int = 100
+    steps: int = 200  # chosen on validation (module doc)
     optimiser: str = "adam"  # "adam" or "sgd"
     lr_joints: float = 5e-3  # rad
     lr_rotation: float = 1e-3  # rad (axis-angle delta)
