@@ -263,3 +263,26 @@ def test_ship_stores_float16_weights_that_load_into_the_model(tiny_model, tmp_pa
         a, b = full(pts), half(pts)
     assert torch.allclose(a["translation"], b["translation"], atol=1e-3)
     assert not torch.equal(a["translation"], b["translation"])  # really the rounded weights
+
+
+def test_dgtr_star_reuses_the_tta_of_the_same_batch(tiny_model):
+    """Two labels on one batch (``dgtr`` then ``dgtr_star``) refine it once; the result
+    equals a fresh computation (AB-TTA is deterministic)."""
+    import dgtr.model.method as method
+    from baselines.method import Observation
+
+    g = torch.Generator().manual_seed(1)
+    pts = (torch.rand(128, 3, generator=g) - 0.5) * 0.1
+    obs = [Observation(code="a", scale=1.0, points=pts, normals=torch.zeros_like(pts))]
+    full = method.DGTRMethod(checkpoint=tiny_model, tta_steps=3)
+    star = method.DGTRMethod(checkpoint=tiny_model, tta_steps=3, top_k=2)
+    method._TTA_CACHE.clear()
+    a = full.predict(obs, seed=0)[0]
+    key = next(iter(method._TTA_CACHE))
+    b = star.predict(obs, seed=0)[0]
+    assert next(iter(method._TTA_CACHE)) == key and len(b) == 2  # reused, then the top 2 kept
+    method._TTA_CACHE.clear()
+    c = star.predict(obs, seed=0)[0]  # recomputed
+    assert torch.equal(b.joints, c.joints) and torch.equal(b.rotation, c.rotation)
+    other = method.DGTRMethod(checkpoint=tiny_model, tta_steps=4).predict(obs, seed=0)[0]
+    assert not torch.equal(other.joints, a.joints)  # another TTA setting is not served from the cache

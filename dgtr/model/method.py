@@ -114,6 +114,18 @@ class DGTRMethod(GraspMethod):
     def _raw(self, clouds: torch.Tensor, scales: list[float]) -> list[GraspBatch]:
         return self.model.predict_grasps(clouds, torch.tensor(scales, dtype=torch.float32, device=self.device))
 
+    def _tta_key(self, observations: Sequence[Observation], ok: list[int], seed: int) -> tuple:
+        import hashlib
+
+        h = hashlib.sha256()
+        for i in ok:
+            o = observations[i]
+            h.update(f"{o.code}|{o.scale!r}|".encode())
+            h.update(o.points.detach().cpu().contiguous().numpy().tobytes())
+        from baselines.checkpoint import checkpoint_digest
+
+        return (checkpoint_digest(self.checkpoint), repr(self.tta_config), str(self.device), seed, h.hexdigest())
+
     def predict(self, observations: Sequence[Observation], *, seed: int) -> list[GraspBatch]:
         from dgtr.model.selection import select_top_k
         from dgtr.model.tta import ab_tta
@@ -130,7 +142,14 @@ class DGTRMethod(GraspMethod):
         full = [observations[i].points.to(self.device, torch.float32) for i in ok]
         per_grasp = torch.stack([full[j] for j in owner.tolist()])  # (G, P, 3)
         if self.tta:
-            grasps = ab_tta(self.hand, grasps, per_grasp, self.tta_config)
+            key = self._tta_key(observations, ok, seed)
+            cached = _TTA_CACHE.get(key)
+            if cached is None:
+                grasps = ab_tta(self.hand, grasps, per_grasp, self.tta_config)
+                _TTA_CACHE.clear()  # one entry: a run asks for the same batch under two labels in a row
+                _TTA_CACHE[key] = grasps
+            else:
+                grasps = cached
         keep = torch.arange(len(grasps))
         if self.top_k is not None:
             keep = select_top_k(self.hand, grasps, per_grasp, owner, k=self.top_k)
@@ -138,6 +157,12 @@ class DGTRMethod(GraspMethod):
             idx = keep[owner[keep] == j]
             out[i] = grasps[idx].to(device="cpu")
         return out
+
+
+#: the last AB-TTA result, keyed by everything it depends on (:meth:`DGTRMethod._tta_key`):
+#: ``dgtr`` and ``dgtr_star=dgtr --method-arg dgtr_star.top_k=4`` in one run refine the same
+#: batch once (AB-TTA is deterministic; the cache changes no number)
+_TTA_CACHE: dict[tuple, GraspBatch] = {}
 
 
 def _empty(scale: float) -> GraspBatch:

@@ -1,0 +1,39 @@
+"""The shipped DGTR checkpoint (dgtr/model/weights/dgtr_mini): it loads without pickled
+code, matches its recorded training config, and predicts valid grasps on a test object."""
+from __future__ import annotations
+
+import json
+
+import torch
+
+from dgtr.model.config import TrainConfig
+from dgtr.model.method import SHIPPED_CHECKPOINT, DGTRMethod, load_dgtr
+
+
+def test_shipped_checkpoint_is_complete_and_small():
+    files = {p.name: p.stat().st_size for p in SHIPPED_CHECKPOINT.iterdir()}
+    assert {"config.json", "weights.pt", "config.toml", "losses.csv", "TRAINING.md"} <= set(files)
+    assert files["weights.pt"] < 20 * 2**20  # the issue's limit
+    doc = json.loads((SHIPPED_CHECKPOINT / "config.json").read_text())
+    # the config the run dumped is the one the weights were saved with
+    assert TrainConfig.from_toml(SHIPPED_CHECKPOINT / "config.toml").to_dict() == doc["config"]
+    assert doc["meta"]["trained_steps"] == TrainConfig.from_dict(doc["config"]).train.total_steps
+    state = torch.load(SHIPPED_CHECKPOINT / "weights.pt", weights_only=True)
+    assert not any(k.startswith(("optim.", "matching.")) for k in state)  # weights only
+
+
+def test_shipped_checkpoint_predicts_valid_grasps():
+    from bench.evaluate import observations
+    from dgtr.data.specs import open_dataset
+
+    model, cfg = load_dgtr(SHIPPED_CHECKPOINT)
+    ds = open_dataset("mini:test")
+    code = ds.codes[0]
+    obs = observations(code, ds.load_object(code), ds.grasps(code, dtype=torch.float64).scale.numpy(), seed=0)
+    raw = DGTRMethod(tta=False).predict(obs, seed=0)
+    assert [len(g) for g in raw] == [cfg.model.n_queries] * len(obs)
+    for g, o in zip(raw, obs):
+        assert bool(g.valid_mask().all()) and torch.allclose(g.scale.double(), torch.tensor(o.scale).double())
+        assert float(g.translation.abs().max()) <= cfg.model.translation_range + 1e-6
+    star = DGTRMethod(top_k=4, tta_steps=3).predict(obs[:1], seed=0)[0]
+    assert len(star) == 4 and bool(star.valid_mask().all())
