@@ -36,24 +36,24 @@ def draw(panels: list[dict], path: Path, *, title: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig = plt.figure(figsize=(3.0 * len(VIEWS), 2.8 * len(panels)), dpi=80)
-    for r, p in enumerate(panels):
+    fig = plt.figure(figsize=(3.2 * len(panels), 3.2 * len(VIEWS)), dpi=90)
+    for c, p in enumerate(panels):
         counts = {k: int((p["outcome"] == k).sum()) for k in COLOURS}
-        for c, (elev, azim) in enumerate(VIEWS):
-            ax = fig.add_subplot(len(panels), len(VIEWS), r * len(VIEWS) + c + 1, projection="3d")
+        for r, (elev, azim) in enumerate(VIEWS):
+            ax = fig.add_subplot(len(VIEWS), len(panels), r * len(panels) + c + 1, projection="3d")
             cl = p["cloud"]
-            ax.scatter(cl[:, 0], cl[:, 1], cl[:, 2], s=0.5, c="#888888", alpha=0.5, linewidths=0)
+            ax.scatter(cl[:, 0], cl[:, 1], cl[:, 2], s=1.0, c="#555555", alpha=0.25, linewidths=0)
             for h, o in zip(p["hands"], p["outcome"]):
-                ax.scatter(h[:, 0], h[:, 1], h[:, 2], s=0.3, c=COLOURS[o], alpha=0.6, linewidths=0)
+                ax.scatter(h[:, 0], h[:, 1], h[:, 2], s=1.5, c=COLOURS[o], alpha=0.8, linewidths=0)
             allpts = np.concatenate([cl, p["hands"].reshape(-1, 3)])
             centre, half = allpts.mean(0), (allpts.max(0) - allpts.min(0)).max() / 2
             for setter, m in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), centre):
                 setter(m - half, m + half)
             ax.view_init(elev=elev, azim=azim)
             ax.set_axis_off()
-            if c == 0:
+            if r == 0:
                 ax.set_title(f"{p['code']}\nheld 6/6: {counts['all']}, some: {counts['some']}, none: {counts['none']}",
-                             fontsize=7)
+                             fontsize=8)
     fig.suptitle(title, fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)

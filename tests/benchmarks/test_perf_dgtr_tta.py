@@ -9,7 +9,7 @@ Two model configurations: ``paper`` (the built-in defaults: 4,096 points, centro
 256/128/64, 6-D rotation). The training step is :meth:`Trainer.train_step` of the
 shipped configuration on ``mini:train``: batch 32, DMT (Hungarian matching on every
 decoder layer, the five DMT losses) and SMPT (static matching, + object penetration and
-distance). AB-TTA: 16 grasps on one 4,096-point observation cloud, the default 100 steps.
+distance). AB-TTA: 16 grasps on one 4,096-point observation cloud, the default 200 steps.
 
 In the test suite they run once, untimed, on small sizes (``--benchmark-disable``).
 """
@@ -49,10 +49,10 @@ def test_forward_batch1(benchmark, cloud, config):
 
 @pytest.mark.parametrize("stage", ["dmt", "smpt"])
 @pytest.mark.benchmark(group="dgtr-ratios")
-def test_train_step_shipped_batch32(benchmark, stage, tmp_path, request):
+def test_train_step_shipped_batch32(benchmark, stage, tmp_path):
     from dgtr.model.train import Trainer
 
-    disabled = request.config.getoption("benchmark_disable")
+    disabled = benchmark.disabled
     cfg = TrainConfig.from_toml(SHIPPED).override(
         ["train.dmt_steps=1", "train.smw_steps=0", "train.smpt_steps=100", "train.threads=0"]
         + (["train.batch_size=2"] if disabled else []))
@@ -72,13 +72,13 @@ def test_train_step_shipped_batch32(benchmark, stage, tmp_path, request):
 
 
 @pytest.mark.benchmark(group="dgtr-ratios")
-def test_ab_tta_16_grasps_one_object(benchmark, cloud, request):
+def test_ab_tta_16_grasps_one_object(benchmark, cloud):
     torch.manual_seed(0)
     model = build_dgtr(DGTRConfig()).eval()
     with torch.no_grad():
         grasps = model.predict_grasps(cloud, torch.ones(1))[0]
     hand = HandModel(n_surface_points=1024)
-    disabled = request.config.getoption("benchmark_disable")
+    disabled = benchmark.disabled
     cfg = TTAConfig(steps=2 if disabled else TTAConfig().steps)
     out = benchmark.pedantic(lambda: ab_tta(hand, grasps, cloud[0], cfg), rounds=1 if disabled else 3,
                              iterations=1, warmup_rounds=0)
