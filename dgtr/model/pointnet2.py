@@ -34,7 +34,7 @@ machine, 2026-12-16; seconds per step, 3 steps each)::
     c, two 1-thread runs side by side     32     yes         256           3.4-4.8 each
 
 Setting ``c`` with batch 32 and the auxiliary losses is the shipped CPU configuration
-(``dgtr/model/configs/mini_cpu.toml``: 1,200 steps, about 80 minutes per run). The paper's
+(``dgtr/model/configs/mini_cpu.toml``: 1,200 steps, 96 minutes on one thread beside a second run). The paper's
 setting ``a`` (4,096 points; 1024/512/128) is the default configuration; its encoder alone
 is about 4x setting ``b``'s (SA1's grouped rows grow with centroids x k) and it is meant
 for a GPU. Encoder-only forward/step timings by setting, with and without cached
