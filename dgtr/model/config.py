@@ -76,6 +76,17 @@ class LossWeights:
     match_joints: float = 1.0
     match_rotation: float = 2.0
 
+    def for_stage(self, stage: str) -> dict[str, float]:
+        """The criterion's weights in DSMT stage ``stage`` (``dmt``, ``smw``, ``smpt``):
+        one per loss; object penetration and distance are 0 outside SMPT."""
+        if stage not in ("dmt", "smw", "smpt"):
+            raise ValueError(f"stage: expected dmt, smw or smpt, got {stage!r}")
+        smpt = stage == "smpt"
+        return dict(translation=self.translation, joints=self.joints, rotation=self.rotation, chamfer=self.chamfer,
+                    self_penetration=self.self_penetration,
+                    object_penetration=self.object_penetration if smpt else 0.0,
+                    distance=self.distance if smpt else 0.0)
+
 
 _SECTIONS = ("model", "train", "loss")
 

@@ -54,6 +54,7 @@ from dgtr.geometry.rotations import matrix_to_quaternion
 from dgtr.grasp import GraspBatch
 from dgtr.hand.joints import normalize_joints
 from dgtr.hand.penetration import penetration_energy
+from dgtr.model.config import LossWeights
 from dgtr.model.matcher import TRANSLATION_RANGE, check_outputs, normalize_translation, rotation_distance
 
 __all__ = ["SetCriterion", "LOSS_NAMES", "STAGE_WEIGHTS", "CONTACT_THRESHOLD"]
@@ -61,14 +62,10 @@ __all__ = ["SetCriterion", "LOSS_NAMES", "STAGE_WEIGHTS", "CONTACT_THRESHOLD"]
 LOSS_NAMES = ("translation", "joints", "rotation", "chamfer", "self_penetration", "object_penetration", "distance")
 #: metres: contact candidates nearer the object than this are pulled onto it
 CONTACT_THRESHOLD = 0.02
-_BASE = dict(translation=10.0, joints=10.0, rotation=10.0, chamfer=1.0, self_penetration=10.0)
 #: DSMT's three stages: dynamic matching (DMT), static matching warm-up (SMW), static
-#: matching with the penetration and distance losses (SMPT)
-STAGE_WEIGHTS = {
-    "dmt": {**_BASE, "object_penetration": 0.0, "distance": 0.0},
-    "smw": {**_BASE, "object_penetration": 0.0, "distance": 0.0},
-    "smpt": {**_BASE, "object_penetration": 50.0, "distance": 10.0},
-}
+#: matching with the penetration and distance losses (SMPT); the paper's weights, from
+#: the one place they are defined (:class:`~dgtr.model.config.LossWeights`)
+STAGE_WEIGHTS = {stage: LossWeights().for_stage(stage) for stage in ("dmt", "smw", "smpt")}
 #: elements of one gradient-free distance block (nearest neighbours or the hand's SDF
 #: pass), 32 MB in float32 (larger blocks are no faster on CPU)
 _CHUNK_ELEMENTS = 2 ** 23

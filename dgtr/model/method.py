@@ -86,14 +86,15 @@ class DGTRMethod(GraspMethod):
             raise MethodError(f"top_k: expected a positive integer or None, got {top_k!r}")
         self.device = torch.device(device)
         self.model, self.config = load_dgtr(self.checkpoint, device=self.device)
+        from baselines.checkpoint import checkpoint_digest
+
+        self.checkpoint_sha256 = checkpoint_digest(self.checkpoint)  # once: describe() and the TTA cache key
         self.tta, self.top_k = bool(tta), top_k
         self.hand = HandModel(n_surface_points=1024).to(device=self.device)
 
     def describe(self) -> dict:
-        from baselines.checkpoint import checkpoint_digest
-
         d = super().describe()
-        d.update(checkpoint=str(self.checkpoint), checkpoint_sha256=checkpoint_digest(self.checkpoint))
+        d.update(checkpoint=str(self.checkpoint), checkpoint_sha256=self.checkpoint_sha256)
         return d
 
     def _cloud(self, o: Observation) -> torch.Tensor | None:
@@ -122,9 +123,7 @@ class DGTRMethod(GraspMethod):
             o = observations[i]
             h.update(f"{o.code}|{o.scale!r}|".encode())
             h.update(o.points.detach().cpu().contiguous().numpy().tobytes())
-        from baselines.checkpoint import checkpoint_digest
-
-        return (checkpoint_digest(self.checkpoint), repr(self.tta_config), str(self.device), seed, h.hexdigest())
+        return (self.checkpoint_sha256, repr(self.tta_config), str(self.device), seed, h.hexdigest())
 
     def predict(self, observations: Sequence[Observation], *, seed: int) -> list[GraspBatch]:
         from dgtr.model.selection import select_top_k
@@ -140,7 +139,7 @@ class DGTRMethod(GraspMethod):
         grasps = GraspBatch.cat(preds)
         owner = torch.cat([torch.full((len(p),), j, dtype=torch.long) for j, p in enumerate(preds)])
         full = [observations[i].points.to(self.device, torch.float32) for i in ok]
-        per_grasp = torch.stack([full[j] for j in owner.tolist()])  # (G, P, 3)
+        per_grasp = torch.stack(full)[owner.to(self.device)]  # (G, P, 3): clouds of one size (the run's)
         if self.tta:
             key = self._tta_key(observations, ok, seed)
             cached = _TTA_CACHE.get(key)

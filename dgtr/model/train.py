@@ -145,14 +145,9 @@ class Trainer:
         w = config.loss
         matcher = HungarianMatcher(w_translation=w.match_translation, w_joints=w.match_joints,
                                    w_rotation=w.match_rotation, translation_range=config.model.translation_range)
-        base = dict(translation=w.translation, joints=w.joints, rotation=w.rotation, chamfer=w.chamfer,
-                    self_penetration=w.self_penetration)
-        self.criteria = {
-            "dmt": SetCriterion(matcher, self.hand, weights=dict(base, object_penetration=0.0, distance=0.0),
-                                translation_range=config.model.translation_range),
-            "smpt": SetCriterion(matcher, self.hand, weights=dict(base, object_penetration=w.object_penetration,
-                                                                    distance=w.distance),
-                                 translation_range=config.model.translation_range)}
+        self.criteria = {stage: SetCriterion(matcher, self.hand, weights=w.for_stage(stage),
+                                             translation_range=config.model.translation_range)
+                         for stage in ("dmt", "smpt")}
         self.criteria["smw"] = self.criteria["dmt"]
         self.opt = torch.optim.Adam(self.model.parameters(), lr=t.lr, weight_decay=t.weight_decay)
         self.step = 0
