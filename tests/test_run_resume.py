@@ -34,8 +34,11 @@ def _argv(fx, out, *extra):
 
 
 def _spawn(fx, out) -> subprocess.Popen:
+    # SIGINT back at its default, as under a terminal: a suite run in the background
+    # (``cmd &`` in a script) starts with SIGINT ignored, and children inherit that
     return subprocess.Popen([sys.executable, "-m", "bench", *_argv(fx, out)], cwd=ROOT, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def _tables(out: Path) -> dict[str, list[dict]]:
@@ -128,24 +131,18 @@ def test_force_starts_over(fx, tmp_path, capsys):
 
 
 def test_ctrl_c_stops_cleanly_and_says_how_to_resume(fx, tmp_path):
-    # on an idle machine the short run can finish between the journal appearing and the
-    # signal: then it is run again with a longer hold (the last --set wins), up to 3 times
-    for attempt, hold in enumerate(("0.2", "1.0", "3.0")):
-        out = tmp_path / f"run{attempt}"
-        p = subprocess.Popen([sys.executable, "-m", "bench", *_argv(fx, out, "--set", f"hold_time={hold}")], cwd=ROOT,
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
-        deadline = time.time() + 120
-        while time.time() < deadline and not (out / "journal.jsonl").exists() and p.poll() is None:
-            time.sleep(0.2)
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the whole group
-        _, err = p.communicate(timeout=120)
-        if p.returncode != 0:
-            break
+    out = tmp_path / "run"
+    p = _spawn(fx, out)
+    deadline = time.time() + 120
+    while time.time() < deadline and not (out / "journal.jsonl").exists():
+        time.sleep(0.2)
+    assert p.poll() is None, p.communicate()
+    os.killpg(p.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the whole group
+    _, err = p.communicate(timeout=120)
     assert p.returncode == 130, err
     assert "Traceback" not in err and "interrupted" in err and "rerun the same command to resume" in err
     assert not (out / "summary.csv").exists()
-    assert main(_argv(fx, out, "--set", f"hold_time={hold}")) == 0
+    assert main(_argv(fx, out)) == 0
     assert (out / "summary.csv").exists()
 
 
