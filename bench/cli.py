@@ -374,6 +374,13 @@ def _add_perf(p: argparse.ArgumentParser) -> None:
     p.add_argument("--hands", type=positive_int, default=64)
     p.add_argument("--manifest", type=Path, default=None,
                    help="also report validated grasps per CPU-second of a built dataset (its manifest.json)")
+    p.add_argument("--throughput", default="procedural:box:7,procedural:mug:7,procedural:torus:7",
+                   help="synth: mesh sources whose end-to-end validated grasps per CPU-second (one round of "
+                        "--hands hands, mini settings, synthesis + judge) are measured after the step profile; "
+                        "'' skips it")
+    p.add_argument("--baseline", default=None, metavar="REV",
+                   help="synth: also measure the throughput of git revision REV (a temporary worktree), "
+                        "alternating with this tree object by object, and print the ratio")
 
 
 def _run_perf(args: argparse.Namespace) -> int:
@@ -408,7 +415,34 @@ def _run_perf(args: argparse.Namespace) -> int:
         syn = sum(o["n_synthesized"] for o in objs)
         print(f"{args.manifest}: {val} validated of {syn} synthesised in {sec:.0f} CPU-s (one thread per "
               f"object): {val / sec:.3f} validated grasps per CPU-second")
+    sources = [s for s in args.throughput.split(",") if s]
+    if sources:
+        _print_throughput(sources, args)
     return 0
+
+
+def _print_throughput(sources: list[str], args: argparse.Namespace) -> None:
+    from dgtr.synthesis.step_profile import throughput
+
+    print(f"end to end, {args.hands} hands per object at scale {args.scale}, one thread:")
+    print("object | code | hands | validated | synthesis_s | judge_s | validated_per_cpu_s")
+
+    def show(r):
+        print(f"{r['object']} | {r['code']} | {r['hands']} | {r['validated']} | {r['seconds_synthesis']:.1f} | "
+              f"{r['seconds_judge']:.1f} | {r['validated_per_cpu_s']:.3f}", flush=True)
+
+    rows = throughput(sources, scale=args.scale, hands=args.hands, baseline=args.baseline, progress=show)
+    total = {}
+    for r in rows:
+        t = total.setdefault(r["code"], [0, 0.0])
+        t[0] += r["validated"]
+        t[1] += r["seconds_synthesis"] + r["seconds_judge"]
+    for code, (v, sec) in total.items():
+        print(f"total {code}: {v} validated in {sec:.0f} CPU-s = {v / sec:.3f} validated grasps per CPU-second")
+    if args.baseline:
+        cur, base = total["current"], total[args.baseline]
+        print(f"ratio current / {args.baseline}: {(cur[0] / cur[1]) / (base[0] / base[1]):.2f}x validated grasps "
+              f"per CPU-second")
 
 
 def _run_steps_study(args: argparse.Namespace) -> int:

@@ -211,3 +211,37 @@ def test_deepest_per_link_matches_a_loop(hand64):
             mine = torch.nonzero(link == k).flatten()
             j = mine[values[b, mine].argmax()]  # argmax: the first of equal maxima
             assert best[b, k] == values[b, j] and index[b, k] == j
+
+
+def test_depth_inside_equals_clamped_signed_distance(hand64):
+    """The bounding-sphere cull drops no point that is inside (float64 and float32)."""
+    g = _grasp(4, seed=6)
+    T = hand64.link_poses(g)
+    rng = np.random.default_rng(1)
+    surf = hand64.surface_points(T)
+    pts = surf + torch.as_tensor(rng.normal(scale=0.006, size=surf.shape))  # about half inside
+    ref = hand64.signed_distance(T, pts).clamp_min(0)
+    got = hand64.depth_inside(T, pts)
+    assert (ref > 0).float().mean() > 0.2
+    assert torch.equal(got > 0, ref > 0) and torch.allclose(got, ref, atol=1e-12)
+    h32 = HandModel(dtype=torch.float32)
+    T32, p32 = T.float(), pts.float()
+    assert torch.allclose(h32.depth_inside(T32, p32), h32.signed_distance(T32, p32).clamp_min(0), atol=1e-6)
+
+
+def test_culled_penetration_energy_equals_reference(hand64):
+    from dgtr.hand.penetration import penetration_energy
+
+    g = _grasp(3, seed=7)
+    rng = np.random.default_rng(2)
+    base = hand64.surface_points(hand64.link_poses(g)).detach()
+    pts = base + torch.as_tensor(rng.normal(scale=0.006, size=base.shape))
+    out = []
+    for culled in (True, False):
+        q = g.joints.clone().requires_grad_(True)
+        T = hand64.link_poses(GraspBatch(g.translation, g.rotation, q, g.scale))
+        e = penetration_energy(hand64, T, pts, culled=culled, exponent=2)
+        (grad,) = torch.autograd.grad(e.sum(), q)
+        out.append((e.detach(), grad))
+    assert (out[0][0] > 0).all()
+    assert torch.allclose(out[0][0], out[1][0], atol=1e-12) and torch.allclose(out[0][1], out[1][1], atol=1e-10)

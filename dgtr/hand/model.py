@@ -100,6 +100,10 @@ class HandModel:
             candidate_p_link=torch.as_tensor(cand_pts),
             keypoint_p_link=torch.as_tensor(key_pts),
             joint_lower=lo, joint_upper=hi,
+            # squared bounding-sphere radius of each primitive about its centre, 1 mm slack
+            # (depth_inside's cull)
+            geom_bound2=torch.as_tensor((np.where(P.kind == CAPSULE, P.size[:, 0] + P.size[:, 1],
+                                                  np.linalg.norm(P.size, axis=1)) + 1e-3) ** 2),
         )
         self.geom_link = torch.as_tensor(P.link)  # (G,)
         self.geom_kind = torch.as_tensor(P.kind)  # (G,)
@@ -252,6 +256,57 @@ class HandModel:
             return sd.amax(dim=-1)
         out = sd.new_full(sd.shape[:2] + (self.num_links,), -torch.inf)
         return out.scatter_reduce(2, self.geom_link.expand(sd.shape), sd, reduce="amax")
+
+    def depth_inside(self, T_obj_link: torch.Tensor, points: torch.Tensor, *,
+                     return_primitive: bool = False) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+        """``points (B, P, 3)`` -> ``(B, P)`` ``relu(signed_distance)``: the exact depth of each
+        point inside the hand, 0 outside; gradient-free. ``return_primitive``: also the
+        index ``(B, P)`` long of the primitive it is deepest in (-1 outside).
+
+        A point inside a primitive lies within that primitive's bounding sphere (a capsule's
+        ``radius + half_length``, a box's half diagonal, about its centre), so only the
+        (point, primitive) pairs within those spheres are evaluated exactly; the sphere test
+        is one batched GEMM. Mid-synthesis about 1% of the pairs pass it (64 hands, 1,024
+        points of a mug: ``bench perf synth``). Equal to
+        ``signed_distance(...).clamp_min(0)`` (a test).
+        """
+        if points.ndim != 3 or points.shape[-1] != 3 or points.shape[0] != T_obj_link.shape[0]:
+            raise ValueError(f"points: expected shape ({T_obj_link.shape[0]}, P, 3), got {tuple(points.shape)}")
+        with torch.no_grad():
+            T_obj_geom = T_obj_link[:, self.geom_link] @ self._t["T_link_geom"]  # (B, G, 4, 4)
+            t = T_obj_geom[..., :3, 3]
+            # |p - t|^2 - bound^2 per pair, (B, P, G), in one bmm: [p, |p|^2, 1] . [-2t, 1, |t|^2 - bound^2]
+            one = points.new_ones(points.shape[:2] + (1,))
+            pa = torch.cat([points, (points * points).sum(-1, keepdim=True), one], -1)  # (B, P, 5)
+            ta = torch.cat([-2 * t, one[:, :1].expand(-1, t.shape[1], -1),
+                            (t * t).sum(-1, keepdim=True) - self._t["geom_bound2"][:, None]], -1)  # (B, G, 5)
+            b, p, g = torch.nonzero(pa @ ta.transpose(1, 2) < 0, as_tuple=True)
+            out = points.new_zeros(points.shape[:2])
+            prim = torch.full(points.shape[:2], -1, dtype=torch.long, device=points.device)
+            if len(b):
+                sd = self._pair_signed_distance(T_obj_geom[b, g], points[b, p], g)
+                flat = b * points.shape[1] + p
+                out.view(-1).scatter_reduce_(0, flat, sd.clamp_min(0), reduce="amax")
+                if return_primitive:
+                    best = (sd > 0) & (sd == out.view(-1)[flat])
+                    prim.view(-1)[flat[best]] = g[best]
+        return (out, prim) if return_primitive else out
+
+    def _pair_signed_distance(self, T_obj_geom: torch.Tensor, points: torch.Tensor, geom: torch.Tensor) -> torch.Tensor:
+        """``T_obj_geom (M, 4, 4)`` of primitives ``geom (M,)``, ``points (M, 3)`` -> ``(M,)``
+        signed distance of each point to its primitive (positive inside), differentiable."""
+        R, t = T_obj_geom[:, :3, :3], T_obj_geom[:, :3, 3]
+        q = (R.transpose(-1, -2) @ (points - t)[..., None]).squeeze(-1)  # (M, 3) primitive frame
+        size = self._t["geom_size"][geom]  # (M, 3)
+        return torch.where(self.geom_kind[geom] == CAPSULE, capsule_signed_distance(q, size[:, 0], size[:, 1]),
+                           box_signed_distance(q, size))
+
+    def pair_signed_distance(self, T_obj_link: torch.Tensor, points: torch.Tensor, batch: torch.Tensor,
+                             geom: torch.Tensor) -> torch.Tensor:
+        """Signed distance of ``points (M, 3)`` to primitive ``geom (M,)`` of hand ``batch (M,)``
+        (``T_obj_link (B, L, 4, 4)``): ``(M,)``, positive inside, differentiable w.r.t. both."""
+        T_obj_geom = T_obj_link[batch, self.geom_link[geom]] @ self._t["T_link_geom"][geom]  # (M, 4, 4)
+        return self._pair_signed_distance(T_obj_geom, points, geom)
 
     def deepest_per_link(self, values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Per link, the surface point with the largest value (e.g. the object's signed

@@ -125,12 +125,28 @@ def sum_inside(depth: torch.Tensor, exact: Callable[[torch.Tensor], torch.Tensor
 
 
 def penetration_energy(hand, T_obj_link: torch.Tensor, points: torch.Tensor, *,
-                       exponent: float = 1.0) -> torch.Tensor:
+                       exponent: float = 1.0, culled: bool = True) -> torch.Tensor:
     """``sum_p relu(sd_hand(p)) ** exponent`` for ``points (B, P, 3)`` (object frame, at
     scale), ``T_obj_link (B, L, 4, 4)``; exact value and gradient (:func:`sum_inside`).
     Returns ``(B,)``, summed over points: metres (``exponent=1``, the default) or square
-    metres (``exponent=2``)."""
-    with torch.no_grad():
-        sd_all = hand.signed_distance(T_obj_link.detach(), points.detach())  # (B, P)
-    return sum_inside(sd_all, lambda idx: hand.signed_distance(
-        T_obj_link, points.gather(1, idx[..., None].expand(-1, -1, 3))), T_obj_link, exponent=exponent)
+    metres (``exponent=2``).
+
+    The gradient-free pass that finds the points inside, and the primitive each is
+    deepest in, is :meth:`HandModel.depth_inside` (bounding-sphere cull); the gradient
+    pass then evaluates one (point, primitive) pair per point inside
+    (:meth:`HandModel.pair_signed_distance`). ``culled=False`` runs the reference, every
+    point against every primitive (:func:`sum_inside`): the same value, and the same
+    gradient except where two primitives tie for deepest (a test; ``bench perf synth``
+    times both)."""
+    if not culled:
+        with torch.no_grad():
+            sd_all = hand.signed_distance(T_obj_link.detach(), points.detach())  # (B, P)
+        return sum_inside(sd_all, lambda idx: hand.signed_distance(
+            T_obj_link, points.gather(1, idx[..., None].expand(-1, -1, 3))), T_obj_link, exponent=exponent)
+    depth, prim = hand.depth_inside(T_obj_link.detach(), points.detach(), return_primitive=True)
+    b, p = torch.nonzero(depth > 0, as_tuple=True)
+    out = T_obj_link.new_zeros(len(T_obj_link)) + 0 * T_obj_link.sum()  # keeps the graph connected
+    if len(b):
+        d = hand.pair_signed_distance(T_obj_link, points[b, p], b, prim[b, p]).clamp_min(0)  # (M,)
+        out = out.index_add(0, b, d if exponent == 1 else d ** exponent)
+    return out

@@ -218,7 +218,10 @@ class ObjectModel:
                         piece_index=piece_index, piece_centre=pcentre, piece_half=phalf,
                         piece_of=np.asarray(piece_of), planes=pl,
                         piece_box_lo=np.stack([p.bounds[0] for p in pieces]),
-                        piece_box_hi=np.stack([p.bounds[1] for p in pieces]))
+                        piece_box_hi=np.stack([p.bounds[1] for p in pieces]),
+                        # squared half diagonal of each piece's box, with slack: piece_depth's cull
+                        piece_box_bound2=np.array([(np.linalg.norm(p.extents) / 2 * 1.001 + 1e-6) ** 2
+                                                   for p in pieces]))
         self._surface_cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self.device, self.dtype = torch.device("cpu"), dtype
         self.to(device=device, dtype=dtype)
@@ -269,15 +272,20 @@ class ObjectModel:
         out = [self._plane_values(c).amax(-1).amin(-1).clamp_min(0) for c in q.split(_CHUNK)]
         return torch.cat(out).reshape(p.shape[:-1]) * s[..., 0]
 
-    def piece_depth(self, points: torch.Tensor, scale: float | torch.Tensor = 1.0) -> torch.Tensor:
+    def piece_depth(self, points: torch.Tensor, scale: float | torch.Tensor = 1.0, *,
+                    return_plane: bool = False) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """``points (..., 3)`` -> ``(...)`` depth inside the deepest single piece (0 outside
         every piece), metres at ``scale``; differentiable w.r.t. ``points``.
+        ``return_plane``: also the index ``(...)`` long of the face plane that depth is
+        measured to (into the flattened ``(K * F)`` plane table, -1 outside), for
+        :meth:`plane_depth`.
 
         Inside a convex piece, the distance to its boundary is the smallest distance to
         its face planes, so this is exact per piece and a lower bound on the depth into
         the union (equal to it where the pieces do not overlap near the point). Only
-        (point, piece) pairs whose piece's bounding box holds the point are evaluated,
-        so the cost grows with the points near the object, not with the piece count.
+        (point, piece) pairs whose piece's bounding box holds the point are evaluated
+        (bounding spheres first, one GEMM), one small GEMM per piece, so the cost grows
+        with the points near the object, not with the piece count.
         """
         p = self._prepare(points)
         s = _as_col(scale, p)
@@ -286,14 +294,44 @@ class ObjectModel:
         with torch.no_grad():
             lo, hi = t["piece_box_lo"], t["piece_box_hi"]  # (K, 3)
             qd = q.detach()
-            pair = torch.nonzero(((qd[:, None] >= lo) & (qd[:, None] <= hi)).all(-1))  # (M, 2)
+            # the boxes' bounding spheres first (one GEMM), then the boxes themselves
+            c = (lo + hi) / 2
+            d2 = (qd * qd).sum(-1, keepdim=True) + (c * c).sum(-1) - 2 * qd @ c.T  # (N, K)
+            pair = torch.nonzero(d2 <= t["piece_box_bound2"])  # (M', 2)
+            qp = qd[pair[:, 0]]
+            pair = pair[((qp >= lo[pair[:, 1]]) & (qp <= hi[pair[:, 1]])).all(-1)]  # (M, 2)
+            # grouped by piece: one small GEMM per piece that has pairs (no (M, F, 4) gather)
+            pair = pair[torch.argsort(pair[:, 1], stable=True)]
+            counts = torch.bincount(pair[:, 1], minlength=len(lo)).tolist()
         depth = q.new_zeros(len(q))
+        plane = torch.full((len(q),), -1, dtype=torch.long, device=q.device)
         if len(pair):
-            pl = t["planes"][pair[:, 1]]  # (M, F, 4)
-            v = (pl[..., :3] @ q[pair[:, 0], :, None]).squeeze(-1) + pl[..., 3]  # (M, F)
-            d = (-v.amax(-1)).clamp_min(0)
+            qs, pl, vals, args, start = q[pair[:, 0]], t["planes"], [], [], 0  # (M, 3); planes (K, F, 4)
+            F = pl.shape[1]
+            for k, n in enumerate(counts):
+                if n:
+                    v, a = torch.addmm(pl[k, :, 3], qs[start:start + n], pl[k, :, :3].T).max(-1)
+                    vals.append(v)
+                    args.append(a + k * F)
+                    start += n
+            d = (-torch.cat(vals)).clamp_min(0)  # (M,)
             depth = depth.scatter_reduce(0, pair[:, 0], d, reduce="amax", include_self=True)
-        return depth.reshape(p.shape[:-1]) * s[..., 0]
+            if return_plane:
+                with torch.no_grad():
+                    best = (d > 0) & (d == depth[pair[:, 0]])
+                    plane[pair[best, 0]] = torch.cat(args)[best]
+        depth = depth.reshape(p.shape[:-1]) * s[..., 0]
+        return (depth, plane.reshape(p.shape[:-1])) if return_plane else depth
+
+    def plane_depth(self, points: torch.Tensor, plane: torch.Tensor, scale: float | torch.Tensor = 1.0) -> torch.Tensor:
+        """``points (..., 3)``, ``plane (...)`` indices from :meth:`piece_depth` (>= 0) ->
+        ``(...)`` the depth ``-(n . p + d)`` below that face plane, metres at ``scale``;
+        differentiable w.r.t. ``points``: :meth:`piece_depth`'s value and gradient where
+        that plane is the nearest of the deepest piece."""
+        p = self._prepare(points)
+        s = _as_col(scale, p)
+        pl = self._t["planes"].reshape(-1, 4)[plane]  # (..., 4)
+        return -((pl[..., :3] * (p / s)).sum(-1) + pl[..., 3]) * s[..., 0]
 
     def closest(self, points: torch.Tensor, scale: float | torch.Tensor = 1.0
                 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:

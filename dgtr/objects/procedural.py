@@ -7,7 +7,8 @@ centre at the origin, max vertex radius ``1 / 1.03``), so that a DexGraspNet sca
 
 Kinds (:data:`KINDS`): box, cylinder, sphere, capsule, ellipsoid, cone, torus,
 superquadric, polytope (random convex hull), mug (cylinder shell + handle), bowl
-(hemispherical shell), lshape (two boxes).
+(hemispherical shell), lshape (two boxes). :data:`EXTRA_KINDS`, only in the bigger
+training split: plate (flat disc), thinbox (book-like), hammer (handle + head).
 """
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ import trimesh
 
 from dgtr.objects.mesh import MeshError, normalize_dexgraspnet, repair_mesh
 
-__all__ = ["KINDS", "make_shape", "procedural_object"]
+__all__ = ["KINDS", "EXTRA_KINDS", "ALL_KINDS", "make_shape", "procedural_object"]
 
 
 def _box(r):
@@ -97,16 +98,42 @@ def _lshape(r):
     return a.union(b)
 
 
+def _plate(r):
+    """A flat disc (a saucer, a coaster): thickness 5-12% of its diameter."""
+    return trimesh.creation.cylinder(radius=1.0, height=r.uniform(0.1, 0.24), sections=64)
+
+
+def _thinbox(r):
+    """A book, a phone, a tablet: one extent 8-20% of the longest."""
+    return trimesh.creation.box(extents=[1.0, r.uniform(0.5, 0.8), r.uniform(0.08, 0.2)])
+
+
+def _hammer(r):
+    """A handle (a long thin cylinder) with a box head across one end."""
+    length, radius = r.uniform(1.4, 1.8), r.uniform(0.07, 0.12)
+    handle = trimesh.creation.cylinder(radius=radius, height=length, sections=32)
+    head = trimesh.creation.box(extents=[r.uniform(0.5, 0.8), r.uniform(0.18, 0.3), r.uniform(0.18, 0.3)])
+    head.apply_translation([0, 0, length / 2 - head.extents[2] / 2])
+    return handle.union(head)
+
+
+_EXTRA_MAKERS = {"plate": _plate, "thinbox": _thinbox, "hammer": _hammer}
+
 _MAKERS = {"box": _box, "cylinder": _cylinder, "sphere": _sphere, "capsule": _capsule,
            "ellipsoid": _ellipsoid, "cone": _cone, "torus": _torus, "superquadric": _superquadric,
            "polytope": _polytope, "mug": _mug, "bowl": _bowl, "lshape": _lshape}
 KINDS = tuple(_MAKERS)
+#: kinds added for the bigger training split (``mini:train-full``); not in :data:`KINDS`,
+#: which fixes the mini benchmark's object list
+EXTRA_KINDS = tuple(_EXTRA_MAKERS)
+ALL_KINDS = KINDS + EXTRA_KINDS
+_MAKERS.update(_EXTRA_MAKERS)
 
 
 def make_shape(kind: str, seed: int) -> trimesh.Trimesh:
     """A watertight mesh of ``kind`` with proportions drawn from ``seed`` (not normalised)."""
     if kind not in _MAKERS:
-        raise ValueError(f"kind: unknown shape {kind!r}; available: {', '.join(KINDS)}")
+        raise ValueError(f"kind: unknown shape {kind!r}; available: {', '.join(ALL_KINDS)}")
     rng = np.random.default_rng(seed)
     mesh = _MAKERS[kind](rng)
     # a random orientation, so that shapes do not all align with the axes

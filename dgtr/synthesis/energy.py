@@ -30,7 +30,7 @@ import torch
 
 from dgtr.geometry.rotations import rot6d_to_matrix
 from dgtr.grasp import GraspBatch
-from dgtr.hand.penetration import penetration_energy, sum_inside
+from dgtr.hand.penetration import penetration_energy
 
 __all__ = ["WEIGHTS", "DEXGRASPNET_WEIGHTS", "HandPose", "grasp_energy", "force_closure_energy",
            "hand_in_object_energy"]
@@ -66,19 +66,30 @@ def force_closure_energy(x: torch.Tensor, n: torch.Tensor) -> torch.Tensor:
 
 
 def hand_in_object_energy(hand, obj, T: torch.Tensor, scale: torch.Tensor) -> torch.Tensor:
-    """``(B,)``: ``sum_q depth_obj(q)`` over the hand's surface points, exact value and gradient
-    (:func:`~dgtr.hand.penetration.sum_inside`; the gradient-free pass tests against the object's planes only
-    the points within its bounding sphere)."""
+    """``(B,)``: ``sum_q depth_obj(q)`` over the hand's surface points, exact value and gradient.
+
+    The gradient-free pass finds, for the points within the object's bounding sphere,
+    the depth into the deepest convex piece and the face plane it is measured to
+    (:meth:`ObjectModel.piece_depth`); the gradient pass evaluates only the points
+    inside, each against its one plane (:meth:`ObjectModel.plane_depth`).
+    """
     with torch.no_grad():
         q = hand.surface_points(T.detach()).to(obj.dtype)  # (B, N, 3)
         s = scale.to(q)[:, None].expand(q.shape[:2])
         near = q.norm(dim=-1) < obj.radius * s
         depth = q.new_zeros(q.shape[:2])
+        plane = torch.full(q.shape[:2], -1, dtype=torch.long, device=q.device)
         if near.any():
-            depth[near] = obj.piece_depth(q[near], s[near])
-    s_obj = scale[:, None].to(obj.dtype)
-    return sum_inside(depth, lambda idx: obj.piece_depth(hand.surface_points(T, idx).to(obj.dtype), s_obj)
-                       .to(T.dtype), T)
+            depth[near], plane[near] = obj.piece_depth(q[near], s[near], return_plane=True)
+        b, n = torch.nonzero(depth > 0, as_tuple=True)
+    out = T.new_zeros(len(T)) + 0 * T.sum()  # keeps the graph connected
+    if len(b):
+        link = hand.surface_link[n]
+        Tl = T[b, link]  # (M, 4, 4)
+        p = (Tl[:, :3, :3] @ hand._t["surface_p_link"][n][..., None]).squeeze(-1) + Tl[:, :3, 3]  # (M, 3)
+        d = obj.plane_depth(p.to(obj.dtype), plane[b, n], scale[b].to(obj.dtype)).clamp_min(0).to(T.dtype)
+        out = out.index_add(0, b, d)
+    return out
 
 
 def grasp_energy(hand, obj, grasps: GraspBatch, contact_idx: torch.Tensor, object_points: torch.Tensor,

@@ -128,3 +128,81 @@ def steps_study(sources: list[str], steps: list[int], *, scale: float = 0.1, n_h
                              seconds_synthesis=t1 - t0, seconds_judge=t2 - t1,
                              validated_per_cpu_s=float(res.success_all.sum()) / (t2 - t0)))
     return rows
+
+
+#: run in a fresh interpreter by :func:`throughput`, for this tree and for a baseline
+#: revision alike: it may use only what every revision since the mini build has
+#: (``synthesize_object``, ``ObjectJob``, ``MINI_SETTINGS``)
+_THROUGHPUT_SCRIPT = r"""
+import dataclasses, json, sys
+import torch
+torch.set_num_threads(1)
+from dgtr.synthesis.mini import MINI_SETTINGS
+from dgtr.synthesis.pipeline import ObjectJob, synthesize_object
+src, scale, hands = sys.argv[1], float(sys.argv[2]), int(sys.argv[3])
+settings = dataclasses.replace(MINI_SETTINGS, hands_per_round=hands, max_rounds=1)
+o = synthesize_object(ObjectJob(src.replace(":", "-"), src, scale), settings)
+print(json.dumps(dict(hands=int(len(o["success_all"])), validated=int(o["success_all"].sum()),
+                      seconds_synthesis=float(o["seconds_synthesis"]), seconds_judge=float(o["seconds_judge"]))))
+"""
+
+
+def _measure(root, source: str, scale: float, hands: int) -> dict:
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, PYTHONPATH=str(root), OMP_NUM_THREADS="1")
+    proc = subprocess.run([sys.executable, "-c", _THROUGHPUT_SCRIPT, source, str(scale), str(hands)],
+                          cwd=root, env=env, capture_output=True, text=True)
+    if proc.returncode:
+        raise RuntimeError(f"throughput run of {source} in {root} failed:\n{proc.stderr[-2000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def throughput(sources: list[str], *, scale: float = 0.1, hands: int = 64, baseline: str | None = None,
+               progress=None) -> list[dict]:
+    """Validated grasps per CPU-second, end to end: for each mesh source, one round of
+    ``hands`` hands with the mini benchmark's settings (synthesis + the six-direction
+    judge, one thread, seconds as the dataset manifest counts them).
+
+    With ``baseline`` (a git revision), the same measurement runs on that revision too,
+    checked out in a temporary ``git worktree``, alternating with this tree object by
+    object (so both see the same machine load). Each run is a fresh interpreter.
+    One row per (source, code) with ``code`` = ``"current"`` or the revision.
+    """
+    import shutil
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[2]
+    trees = [("current", repo)]
+    tmp = None
+    if baseline:
+        tmp = Path(tempfile.mkdtemp(prefix="dgtr-baseline-"))
+        try:
+            subprocess.run(["git", "-C", str(repo), "worktree", "add", "--detach", str(tmp / "tree"), baseline],
+                           check=True, capture_output=True, text=True)
+        except (OSError, subprocess.CalledProcessError) as e:
+            shutil.rmtree(tmp, ignore_errors=True)
+            detail = getattr(e, "stderr", "") or str(e)
+            raise RuntimeError(f"--baseline {baseline}: cannot check it out in a git worktree of {repo} "
+                               f"({detail.strip()})") from None
+        trees.append((baseline, tmp / "tree"))
+    rows = []
+    try:
+        for src in sources:
+            for name, root in trees:
+                r = _measure(root, src, scale, hands)
+                cpu = r["seconds_synthesis"] + r["seconds_judge"]
+                rows.append(dict(object=src, code=name, **r, validated_per_cpu_s=r["validated"] / cpu))
+                if progress:
+                    progress(rows[-1])
+    finally:
+        if tmp is not None:
+            subprocess.run(["git", "-C", str(repo), "worktree", "remove", "--force", str(tmp / "tree")],
+                           capture_output=True)
+            shutil.rmtree(tmp, ignore_errors=True)
+    return rows
