@@ -238,29 +238,45 @@ def _run_fixture(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_synth_options(p: argparse.ArgumentParser, *, defaults, work_help: str) -> None:
+def _add_synth_options(p: argparse.ArgumentParser, *, defaults, work_help: str, full=None) -> None:
+    """Synthesis options; unset ones take ``defaults`` (or, with ``--full``, ``full``)."""
     s = defaults
+
+    def d(name, value):
+        alt = "" if full is None else f"; with --full {value(full)}"
+        return f"(default {value(s)}{alt})"
+
     p.add_argument("--work", type=Path, default=None,
                    help=f"folder for per-object results (resumable: rerun the same command to continue; "
                         f"default: {work_help})")
     p.add_argument("--workers", type=positive_int, default=1, help="processes, one object each (default 1)")
-    p.add_argument("--hands", type=positive_int, default=s.hands_per_round, help=f"hands per round (default {s.hands_per_round})")
-    p.add_argument("--rounds", type=positive_int, default=s.max_rounds, help=f"most rounds per object (default {s.max_rounds})")
-    p.add_argument("--target", type=positive_int, default=s.target,
-                   help=f"stop an object once this many grasps held in all six directions (default {s.target})")
-    p.add_argument("--steps", type=positive_int, default=s.synthesis.n_steps, help=f"optimiser steps (default {s.synthesis.n_steps})")
-    p.add_argument("--seed", type=seed_int, default=s.seed)
+    p.add_argument("--hands", type=positive_int, default=None,
+                   help=f"hands per round {d('hands', lambda b: b.hands_per_round)}")
+    p.add_argument("--rounds", type=positive_int, default=None,
+                   help=f"most rounds per object {d('rounds', lambda b: b.max_rounds)}")
+    p.add_argument("--target", type=positive_int, default=None,
+                   help=f"stop an object once this many grasps held in all six directions "
+                        f"{d('target', lambda b: b.target)}")
+    p.add_argument("--steps", type=positive_int, default=None,
+                   help=f"optimiser steps {d('steps', lambda b: b.synthesis.n_steps)}")
+    p.add_argument("--seed", type=seed_int, default=None, help=f"{d('seed', lambda b: b.seed)}")
 
 
 def _settings(args, base):
     import dataclasses
 
     for name in ("workers", "hands", "rounds", "target", "steps"):
-        if getattr(args, name) < 1:
+        if getattr(args, name) is not None and getattr(args, name) < 1:
             raise UsageError(f"--{name}: expected a positive integer, got {getattr(args, name)}")
-    return dataclasses.replace(base, synthesis=dataclasses.replace(base.synthesis, n_steps=args.steps),
-                               hands_per_round=args.hands, max_rounds=args.rounds, target=args.target,
-                               seed=args.seed)
+
+    def pick(name, value):
+        return value if getattr(args, name) is None else getattr(args, name)
+
+    return dataclasses.replace(base, synthesis=dataclasses.replace(base.synthesis,
+                                                                   n_steps=pick("steps", base.synthesis.n_steps)),
+                               hands_per_round=pick("hands", base.hands_per_round),
+                               max_rounds=pick("rounds", base.max_rounds), target=pick("target", base.target),
+                               seed=pick("seed", base.seed))
 
 
 def _report(manifest: dict, out: Path) -> int:
@@ -276,9 +292,10 @@ def _report(manifest: dict, out: Path) -> int:
         print(f"  skipped {o['code']}: {o['reason']}")
     if not manifest["objects"]:
         why = Counter(str(o["reason"]).split(":")[0].split("(")[0].strip() for o in manifest["skipped"])
+        n_held = sum(o.get("n_validated", 0) for o in manifest["skipped"])
         raise DataError(f"{out}: nothing produced -- all {len(manifest['skipped'])} objects were skipped ("
-                        + "; ".join(f"{n}x {r}" for r, n in why.most_common()) + f"); {n_syn} grasps synthesised, none "
-                        "validated (details above and in the manifest)")
+                        + "; ".join(f"{n}x {r}" for r, n in why.most_common()) + f"); {n_syn} grasps synthesised, "
+                        f"{n_held or 'none'} validated (details above and in the manifest)")
     print(f"wrote {out}: {len(manifest['objects'])} objects, {n_val} validated grasps of {n_syn} synthesised")
     return 0
 
@@ -328,17 +345,29 @@ def _add_build_mini(p: argparse.ArgumentParser) -> None:
     from dgtr.data.mini import MINI_ROOT
     from dgtr.synthesis.mini import MINI_SETTINGS
 
-    p.add_argument("--out", type=Path, default=MINI_ROOT, help=f"where to write (default {MINI_ROOT})")
-    _add_synth_options(p, defaults=MINI_SETTINGS, work_help="runs/mini-work under the current folder")
+    p.add_argument("--out", type=Path, default=None,
+                   help=f"where to write (default {MINI_ROOT}; with --full dgtr/data/mini_full)")
+    from dgtr.synthesis.mini import FULL_SETTINGS
+
+    _add_synth_options(p, defaults=MINI_SETTINGS, full=FULL_SETTINGS,
+                       work_help="runs/mini-work under the current folder; with --full runs/mini-full-work")
     p.add_argument("--max-objects", type=positive_int, default=None,
                    help="only the first N objects of the list (a trial run; needs --out elsewhere)")
+    p.add_argument("--full", action="store_true",
+                   help="build the bigger training split's 264 extra objects instead (mini:train-full = mini:train + "
+                        "these), into dgtr/data/mini_full (work folder runs/mini-full-work), with its own settings "
+                        "(3 rounds, target 40, coacd capped at 16 pieces); the test split is not touched")
 
 
 def _run_build_mini(args: argparse.Namespace) -> int:
+    if args.full:
+        return _run_build_full(args)
     from dgtr.synthesis.build import build_dataset
     from dgtr.data.mini import MINI_ROOT
     from dgtr.synthesis.mini import MINI_SETTINGS, mini_jobs
 
+    if args.out is None:
+        args.out = MINI_ROOT
     settings = _settings(args, MINI_SETTINGS)
     if args.max_objects is not None and args.max_objects < 1:
         raise UsageError(f"--max-objects: expected a positive integer, got {args.max_objects}")
@@ -353,6 +382,25 @@ def _run_build_mini(args: argparse.Namespace) -> int:
     manifest = build_dataset(jobs, args.out, work=work, settings=settings, workers=args.workers,
                              progress=sys.stderr.isatty(), extra=dict(name="dgtr-bench mini benchmark"))
     return _report(manifest, args.out)
+
+
+def _run_build_full(args: argparse.Namespace) -> int:
+    from dgtr.data.mini import FULL_MIN_VALIDATED, FULL_ROOT
+    from dgtr.synthesis.build import build_dataset
+    from dgtr.synthesis.mini import FULL_SETTINGS, full_jobs
+
+    out = args.out or FULL_ROOT
+    settings = _settings(args, FULL_SETTINGS)
+    if out.resolve() == FULL_ROOT.resolve() and (args.max_objects is not None or settings != FULL_SETTINGS):
+        raise UsageError("a trial build (--max-objects or settings other than the bundled ones) would overwrite "
+                         f"the bundled split in {FULL_ROOT}: pass --out to write elsewhere")
+    jobs = full_jobs()[: args.max_objects]
+    work = args.work or Path("runs") / "mini-full-work"
+    manifest = build_dataset(jobs, out, work=work, settings=settings, workers=args.workers,
+                             progress=sys.stderr.isatty(), min_validated=FULL_MIN_VALIDATED,
+                             extra=dict(name="dgtr-bench mini benchmark, the extra objects of mini:train-full",
+                                        joins="mini:train"))
+    return _report(manifest, out)
 
 
 def _add_perf(p: argparse.ArgumentParser) -> None:

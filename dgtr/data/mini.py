@@ -11,6 +11,12 @@ width (:data:`MAX_GRASP_WIDTH`).
   at seed 101) and the 6 household meshes of :data:`~dgtr.objects.sources.PYBULLET_MESHES`:
   20 objects, 6 of them real.
 
+The bigger training split ``mini:train-full`` (:func:`full_specs`): the 60 train
+objects plus 264 more (seeds 5-21 of each kind, seeds 0-19 of the plate, thinbox and
+hammer), built into :data:`FULL_ROOT` by ``bench build-mini --full --workers 2``; only
+objects with at least :data:`FULL_MIN_VALIDATED` validated grasps enter it. The test
+split is the same 20 objects either way.
+
 Rebuild (needs ``pip install -e .[real-meshes]`` for the household meshes)::
 
     bench build-mini --workers 2
@@ -23,12 +29,19 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from dgtr.objects.procedural import KINDS
+from dgtr.objects.procedural import EXTRA_KINDS, KINDS
 from dgtr.objects.sources import PYBULLET_MESHES
 
-__all__ = ["MINI_ROOT", "DEXGRASPNET_SCALES", "MAX_GRASP_WIDTH", "mini_specs", "mini_root", "mini_available"]
+__all__ = ["MINI_ROOT", "FULL_ROOT", "DEXGRASPNET_SCALES", "MAX_GRASP_WIDTH", "MAX_GRASP_SPAN", "mini_specs",
+           "full_specs", "mini_root", "full_root", "mini_available", "full_available", "FULL_MIN_VALIDATED"]
 
 MINI_ROOT = Path(__file__).with_name("mini")
+#: the bigger training split's extra objects (``mini:train-full`` = ``mini:train`` + these)
+FULL_ROOT = Path(__file__).with_name("mini_full")
+FULL_SEEDS = range(5, 22)  # 17 more seeds of each mini kind
+EXTRA_KIND_SEEDS = range(20)  # the kinds only the bigger split has
+#: an extra object enters ``mini:train-full`` with at least this many validated grasps
+FULL_MIN_VALIDATED = 32
 DEXGRASPNET_SCALES = (0.06, 0.08, 0.10, 0.12, 0.15)
 TRAIN_SEEDS = range(5)
 TEST_SEEDS = {kind: (100,) for kind in KINDS} | {"box": (100, 101), "mug": (100, 101)}
@@ -36,6 +49,9 @@ TEST_SEEDS = {kind: (100,) for kind in KINDS} | {"box": (100, 101), "mug": (100,
 #: m: the widest an object may be across its thinnest direction (oriented bounding box)
 #: to be graspable by one ShadowHand in all six gravity directions
 MAX_GRASP_WIDTH = 0.11
+#: m: for the bigger split, also the widest across the middle direction (a 23 cm plate
+#: held at its rim: 2 of 64 hands held; at 15.5 cm 19 of 64 did)
+MAX_GRASP_SPAN = 0.16
 
 
 def mini_specs() -> list[tuple[str, str, str]]:
@@ -47,6 +63,25 @@ def mini_specs() -> list[tuple[str, str, str]]:
     specs += [(f"pybullet-{kind}", f"pybullet_data:{rel}", "test") for rel, (kind, _) in PYBULLET_MESHES.items()]
     specs += [(f"proc-{kind}-{seed:03d}", f"procedural:{kind}:{seed}", "train") for kind in KINDS for seed in TRAIN_SEEDS]
     return specs
+
+
+def full_specs() -> list[tuple[str, str, str]]:
+    """``(code, source, "train")`` of the bigger split's 264 extra objects: seeds 5-21 of
+    each mini kind and seeds 0-19 of each of :data:`~dgtr.objects.procedural.EXTRA_KINDS`
+    (never a test seed: a test). Needs no mesh."""
+    specs = [(f"proc-{kind}-{seed:03d}", f"procedural:{kind}:{seed}", "train") for kind in KINDS for seed in FULL_SEEDS]
+    specs += [(f"proc-{kind}-{seed:03d}", f"procedural:{kind}:{seed}", "train")
+              for kind in EXTRA_KINDS for seed in EXTRA_KIND_SEEDS]
+    return specs
+
+
+def full_available() -> bool:
+    return (full_root() / "manifest.json").is_file()
+
+
+def full_root() -> Path:
+    """:data:`FULL_ROOT`, looked up at call time (tests point it elsewhere)."""
+    return FULL_ROOT
 
 
 def mini_available() -> bool:

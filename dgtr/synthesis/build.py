@@ -49,8 +49,10 @@ CURVE_EVERY = 50  # manifest: round 0's median total energy every this many step
 
 def write_dataset(jobs: list[ObjectJob], work: str | Path, out: str | Path, settings: BuildSettings,
                   status: dict[str, str | None], *, command: list[str] | None = None,
-                  extra: dict | None = None) -> dict:
-    """Write the dataset from the outcomes in ``work`` (module doc); returns the manifest."""
+                  extra: dict | None = None, min_validated: int = 1) -> dict:
+    """Write the dataset from the outcomes in ``work`` (module doc); returns the manifest.
+    An object with fewer than ``min_validated`` validated grasps is skipped (with its
+    statistics)."""
     from dgtr.objects.sources import PYBULLET_MESHES, source_kind, source_license
     from dgtr.provenance import git_commit, package_versions
 
@@ -88,6 +90,10 @@ def write_dataset(jobs: list[ObjectJob], work: str | Path, out: str | Path, sett
                    energy_curve=[round(float(x), 3) for x in o["curve"][0, ::CURVE_EVERY]])
         if not ok.any():
             skipped.append(dict(rec, reason="no synthesised grasp held in all six directions"))
+            continue
+        if ok.sum() < min_validated:
+            skipped.append(dict(rec, reason=f"{int(ok.sum())} validated grasps, fewer than the {min_validated} "
+                                            "this dataset asks for"))
             continue
         idx = np.flatnonzero(ok)
         g = GraspBatch(torch.as_tensor(o["translation"][idx]), torch.as_tensor(o["rotation"][idx]),
@@ -131,10 +137,11 @@ def write_dataset(jobs: list[ObjectJob], work: str | Path, out: str | Path, sett
 
 def build_dataset(jobs: list[ObjectJob], out: str | Path, *, work: str | Path, settings: BuildSettings,
                   workers: int = 1, progress: bool = True, command: list[str] | None = None,
-                  extra: dict | None = None) -> dict:
+                  extra: dict | None = None, min_validated: int = 1) -> dict:
     """Synthesise (resumable, in ``work``) and write the dataset to ``out``; returns the manifest."""
     status = run_jobs(jobs, work, settings, workers=workers, progress=progress)
-    return write_dataset(jobs, work, out, settings, status, command=command, extra=extra)
+    return write_dataset(jobs, work, out, settings, status, command=command, extra=extra,
+                         min_validated=min_validated)
 
 
 def yield_by_kind(manifest: dict) -> list[dict]:
