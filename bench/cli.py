@@ -52,7 +52,7 @@ def _run_inspect(args: argparse.Namespace) -> int:
                 row += [_fmt(r.pen_mm_median, 3), _fmt(r.contact_links_median, 1)]
             w.writerow(row)
         return _inspect_verdict(reports)
-    where = f"{ds.root}" + (f" [{ds.split}]" if ds.split else "")
+    where = ds.name or f"{ds.root}" + (f" [{ds.split}]" if ds.split else "")
     print(f"{where}: {len(reports)} objects, {sum(r.n_grasps for r in reports)} grasps")
     head = f"{'object':<48} {'grasps':>6}  scales"
     if args.grasps:

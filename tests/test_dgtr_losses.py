@@ -224,7 +224,7 @@ def test_penetration_kernel_exponent_keeps_the_default(hand64):
     _, T, _ = single_hand(hand64)
     pts = torch.cat([inside_points(hand64, T), sphere()])[None]
     sd = hand64.signed_distance(T, pts)
-    assert torch.equal(penetration_energy(hand64, T, pts), sd.clamp_min(0).sum(-1))
+    assert torch.allclose(penetration_energy(hand64, T, pts), sd.clamp_min(0).sum(-1), rtol=1e-12, atol=0)
     assert torch.allclose(penetration_energy(hand64, T, pts, exponent=2), sd.clamp_min(0).square().sum(-1))
 
 

@@ -108,3 +108,20 @@ def test_gate_and_pen_agree_on_every_shipped_test_grasp(hand64):
         np.testing.assert_allclose(np.maximum(prep.penetration_m, 0) * 100, pen, rtol=0, atol=1e-12)
         n, gated = n + len(g), gated + int((~passed).sum())
     assert n == 941 and 0 < gated < 20  # a few shipped grasps are deeper than 5 mm on this point set
+
+
+#: sha256 over the test split's 20 grasp files and meshes (code, NUL, bytes; codes sorted),
+#: as built at 5f6eeca: every table in results/ is compared on exactly these files
+TEST_SPLIT_SHA256 = "eeebab4c253885d47d4f30cc27d4ddccc7961645bda90755b902dfea7846cae9"
+
+
+def test_test_split_is_bit_for_bit_unchanged(manifest):
+    import hashlib
+
+    h = hashlib.sha256()
+    for code in sorted(manifest["splits"]["test"]):
+        for p in (MINI_ROOT / "dataset" / f"{code}.npy", MINI_ROOT / "meshdata" / code / "coacd" / "decomposed.obj"):
+            h.update(code.encode() + b"\0" + p.read_bytes())
+    assert len(manifest["splits"]["test"]) == 20
+    assert sum(o["n_validated"] for o in manifest["objects"] if o["split"] == "test") == 941
+    assert h.hexdigest() == TEST_SPLIT_SHA256

@@ -210,3 +210,27 @@ def test_bench_synth_cli(tmp_path, capsys):
     assert e.value.code == 2 and "--hands: expected a positive integer" in capsys.readouterr().err
     assert main(["build-mini", "--max-objects", "3"]) == 2
     assert "would overwrite the bundled benchmark" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device")
+def test_synthesis_end_to_end_on_cuda():
+    """The pipeline's CUDA path (synthesis on the GPU, the judge on the CPU) runs end to
+    end: finite energies and poses, six judged directions per hand, grasps the CPU models
+    read back."""
+    from dgtr.grasp import GraspBatch
+    from dgtr.hand.model import HandModel
+    from dgtr.objects.model import ObjectModel
+    from dgtr.synthesis.energy import HandPose, grasp_energy
+
+    settings = BuildSettings(synthesis=SynthesisConfig(n_steps=40), hands_per_round=16, max_rounds=1, target=1)
+    job = ObjectJob("mug", "procedural:mug:3", 0.1)
+    out = pipeline.synthesize_object(job, settings)
+    assert len(out["success_all"]) == 16 and np.isfinite(out["total"]).all()
+    assert out["held"].shape == (16, 6)
+    g = GraspBatch(*(torch.as_tensor(out[k]) for k in ("translation", "rotation", "joints", "scale"))).to(
+        dtype=torch.float32)
+    obj = ObjectModel(pipeline.outcome_pieces(out), dtype=torch.float32)
+    hand = HandModel(dtype=torch.float32)
+    assert torch.isfinite(HandPose.pack(g)).all() and hand.link_poses(g).shape[0] == 16
+    terms = grasp_energy(hand, obj, g, torch.zeros(16, 4, dtype=torch.long), obj.surface_points(256)[0])
+    assert torch.isfinite(terms["total"]).all()

@@ -127,3 +127,29 @@ def test_hand_in_object_energy_is_exact_sum_of_piece_depths(hand64, box):
     dex = grasp_energy(hand64, box, gg, torch.zeros(6, 4, dtype=torch.long), box.surface_points(64)[0],
                        weights=DEXGRASPNET_WEIGHTS)
     assert (dex["E_hpen"] == 0).all() and torch.allclose(dex["total"], terms["total"] - 100 * dense)
+
+
+def test_hand_in_object_energy_exact_on_overlapping_pieces(hand64):
+    """Two overlapping boxes (an L): the sparse energy (points inside, one plane each)
+    equals piece_depth summed over every hand point, value and gradient."""
+    import trimesh
+
+    from dgtr.objects.model import ObjectModel
+    from dgtr.synthesis.energy import hand_in_object_energy
+
+    a = trimesh.creation.box(extents=[0.8, 0.4, 0.4])
+    b = trimesh.creation.box(extents=[0.4, 0.4, 0.8])
+    b.apply_translation([-0.2, 0, 0.2])
+    obj = ObjectModel([a, b], dtype=torch.float64)
+    g = initialize_grasps(obj, 8, 0.1, config=SynthesisConfig(), generator=torch.Generator().manual_seed(4))
+    x = HandPose.pack(g)
+    x[:, :3] += (g.rotation @ torch.tensor([0.0, -0.04, 0.0], dtype=torch.float64))
+    x.requires_grad_(True)
+    gg = HandPose(x, g.scale).grasps()
+    T = hand64.link_poses(gg)
+    e = hand_in_object_energy(hand64, obj, T, gg.scale)
+    dense = obj.piece_depth(hand64.surface_points(T), gg.scale[:, None]).sum(-1)
+    assert (e > 0).sum() >= 4 and torch.allclose(e, dense)
+    (ga,) = torch.autograd.grad(e.sum(), x, retain_graph=True)
+    (gb,) = torch.autograd.grad(dense.sum(), x)
+    assert torch.allclose(ga, gb)

@@ -36,13 +36,20 @@ class DexGraspNetDataset:
 
     ``split``: keep only the objects that ``root/manifest.json`` lists under
     ``splits[split]`` (datasets built by :mod:`dgtr.synthesis.build`, e.g. the mini benchmark).
+    ``parts``: further datasets whose objects this one also holds (``mini:train-full`` is
+    the mini's train split with the bigger split's extra folder as a part); object codes
+    must be unique across them. ``name``: what messages call it (default: root [split]).
     """
 
     root: Path
     split: str | None = None
+    parts: tuple["DexGraspNetDataset", ...] = ()
+    name: str | None = None
 
     def __post_init__(self) -> None:
         self.root = Path(self.root)
+        self.parts = tuple(self.parts)
+        self._owner: dict[str, "DexGraspNetDataset"] | None = None
         if not self.root.is_dir():
             raise DatasetError(f"{self.root}: no such dataset folder")
         if not (self.root / "dataset").is_dir():
@@ -79,17 +86,44 @@ class DexGraspNetDataset:
             raise DatasetError(f"{path}: expected a JSON object, got a {type(doc).__name__}")
         return doc
 
-    @property
-    def codes(self) -> list[str]:
+    def _own_codes(self) -> list[str]:
         codes = sorted(p.stem for p in (self.root / "dataset").glob("*.npy"))
         if self._split_codes is not None:
             codes = [c for c in codes if c in self._split_codes]
         return codes
 
+    @property
+    def codes(self) -> list[str]:
+        if not self.parts:
+            return self._own_codes()
+        owner: dict[str, DexGraspNetDataset] = {}
+        for ds in (self, *self.parts):
+            for c in (ds._own_codes() if ds is self else ds.codes):
+                if c in owner:
+                    raise DatasetError(f"object {c!r} is in both {owner[c].root} and {ds.root}: the parts of one "
+                                       "dataset must hold different objects")
+                owner[c] = ds
+        self._owner = owner
+        return sorted(owner)
+
+    def _home(self, code: str) -> "DexGraspNetDataset":
+        """The part (or this dataset) that holds ``code``."""
+        if not self.parts:
+            return self
+        if self._owner is None or code not in self._owner:
+            self.codes  # noqa: B018 -- builds the owner map
+        return self._owner.get(code, self) if self._owner else self
+
     def grasp_path(self, code: str) -> Path:
+        home = self._home(code)
+        if home is not self:
+            return home.grasp_path(code)
         return self.root / "dataset" / f"{code}.npy"
 
     def mesh_path(self, code: str) -> Path:
+        home = self._home(code)
+        if home is not self:
+            return home.mesh_path(code)
         return self.root / "meshdata" / code / "coacd" / "decomposed.obj"
 
     def records(self, code: str) -> list[dict]:

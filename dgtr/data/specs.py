@@ -1,7 +1,8 @@
 """Dataset specs: the one place a string names a dataset.
 
     open_dataset("mini")                 # the bundled benchmark, its test split
-    open_dataset("mini:train")           # ... its train split
+    open_dataset("mini:train")           # ... its train split (60 objects)
+    open_dataset("mini:train-full")      # ... the bigger train split: mini:train + dgtr/data/mini_full
     open_dataset("dexgraspnet:PATH")     # a DexGraspNet-layout folder (all objects)
     open_dataset("PATH")                 # the same
     open_dataset("dexgraspnet:PATH", split="test")   # a split named in PATH/manifest.json
@@ -15,7 +16,8 @@ from dgtr.data.dexgraspnet import DatasetError, DexGraspNetDataset
 
 __all__ = ["open_dataset", "DATASET_SPEC_HELP"]
 
-DATASET_SPEC_HELP = ("mini[:test|:train] (the bundled benchmark; default split test), dexgraspnet:PATH or PATH "
+DATASET_SPEC_HELP = ("mini[:test|:train|:train-full] (the bundled benchmark; default split test; train-full: the "
+                     "bigger train split), dexgraspnet:PATH or PATH "
                      "(a DexGraspNet-layout folder)")
 
 
@@ -24,12 +26,19 @@ def open_dataset(spec: str, split: str | None = None) -> DexGraspNetDataset:
     a split named in ``spec``."""
     kind, _, rest = str(spec).partition(":")
     if kind == "mini":
-        from dgtr.data.mini import mini_available, mini_root
+        from dgtr.data.mini import full_available, full_root, mini_available, mini_root
 
         if not mini_available():
             raise DatasetError(f"dataset mini: the bundled benchmark is missing from {mini_root()} "
                                "(rebuild it with `bench build-mini`)")
-        return DexGraspNetDataset(mini_root(), split=split or rest or "test")
+        which = split or rest or "test"
+        if which == "train-full":
+            if not full_available():
+                raise DatasetError(f"dataset mini:train-full: its extra objects are missing from {full_root()} "
+                                   "(build them with `bench build-mini --full`)")
+            return DexGraspNetDataset(mini_root(), split="train", name="mini:train-full",
+                                      parts=(DexGraspNetDataset(full_root(), split="train"),))
+        return DexGraspNetDataset(mini_root(), split=which)
     if rest and kind == "dexgraspnet":
         return DexGraspNetDataset(rest, split=split)
     if rest and len(kind) > 1:
