@@ -14,6 +14,9 @@ Three ways in, looked up in this order:
    A name that collides with a built-in one (with another target) is an error.
 3. Anything importable: the spec ``module:Class`` itself (``--methods my.module:MyMethod``).
 
+And ``file:PATH``: grasps predicted by any other code, read from a file or folder
+(:mod:`baselines.predictions`; default label ``file-<stem of PATH>``).
+
 An unknown name raises with close matches and the full list.
 
 On the command line a method is ``[LABEL=]SPEC``: ``LABEL`` names its rows in the
@@ -30,6 +33,7 @@ import importlib
 import importlib.metadata as md
 import inspect
 import re
+from pathlib import PurePath
 from typing import NamedTuple
 
 from baselines.method import GraspMethod, MethodError, MethodUsageError
@@ -39,6 +43,7 @@ __all__ = ["register", "register_lazy", "get_method_class", "build_method", "ava
            "parse_method_specs", "parse_value", "MethodSpec", "ENTRY_POINT_GROUP"]
 
 ENTRY_POINT_GROUP = "dgtr_bench.methods"
+FILE_PREFIX = "file:"  # file:PATH, predictions written elsewhere (baselines.predictions)
 _LABEL = re.compile(r"^[A-Za-z_][A-Za-z0-9_.\-]*$")
 
 _REGISTRY: dict[str, type[GraspMethod] | str] = {}
@@ -103,7 +108,12 @@ def _target(entry) -> str:
 
 
 def get_method_class(spec: str) -> type[GraspMethod]:
-    """The class for a registered name, an entry point's name, or ``module:Class``."""
+    """The class for a registered name, an entry point's name, ``file:PATH``
+    (:class:`baselines.predictions.Predictions`) or ``module:Class``."""
+    if spec.startswith(FILE_PREFIX):
+        from baselines.predictions import Predictions
+
+        return Predictions
     if ":" in spec:
         return _import(spec, f"method {spec!r}")
     entry = _REGISTRY.get(spec)
@@ -131,6 +141,12 @@ def build_method(spec: str, options: dict | None = None, *, dataset=None) -> Gra
     that declare ``needs_dataset``."""
     cls = get_method_class(spec)
     options = dict(options or {})
+    if spec.startswith(FILE_PREFIX):
+        if "path" in options:
+            raise MethodUsageError(f"method {spec!r}: the path is the spec itself; drop the path option")
+        if not spec[len(FILE_PREFIX):]:
+            raise MethodUsageError("method 'file:': give the predictions' path, file:PATH")
+        options = {"path": spec[len(FILE_PREFIX):], **options}
     params = [p for n, p in inspect.signature(cls.__init__).parameters.items() if n not in ("self", "dataset")
               and p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)]
     accepted = [p.name for p in params]
@@ -188,9 +204,15 @@ def parse_method_specs(methods: str, method_args: list[str] | None = None) -> li
         if not item:
             continue
         label, eq, spec = item.partition("=")
+        if eq and item.startswith(FILE_PREFIX) and not _LABEL.match(label.strip()):
+            eq = ""  # file:PATH whose path holds '=': no label
         if not eq:
             spec = item
-            label = item.rpartition(":")[2].rpartition(".")[2] if ":" in item else item
+            if item.startswith(FILE_PREFIX):
+                stem = re.sub(r"[^A-Za-z0-9_.\-]", "_", PurePath(item[len(FILE_PREFIX):]).stem) or "predictions"
+                label = f"file-{stem}"
+            else:
+                label = item.rpartition(":")[2].rpartition(".")[2] if ":" in item else item
         label, spec = label.strip(), spec.strip()
         if not spec or not _LABEL.match(label):
             raise MethodUsageError(f"--methods {item!r}: expected [LABEL=]NAME or [LABEL=]module:Class "

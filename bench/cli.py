@@ -89,7 +89,10 @@ def _add_run(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dataset", required=True, help=DATASET_SPEC_HELP)
     p.add_argument("--methods", required=True, metavar="[LABEL=]METHOD,...",
                    help="comma-separated methods: a registered name (gt, ...), an installed entry point of "
-                        f"group {ENTRY_POINT_GROUP}, or module:Class for any importable GraspMethod. LABEL "
+                        f"group {ENTRY_POINT_GROUP}, module:Class for any importable GraspMethod, or file:PATH "
+                        "for grasps predicted elsewhere (a folder of <code>.npz, as OUT/predictions/<label>/; one "
+                        ".npz with a code array; a DexGraspNet-layout folder; a CSV of code, scale and the 28 qpos "
+                        "names: baselines/predictions.py). LABEL "
                         "(default: the name) names the method's rows and its --method-arg options; use two "
                         "labels to run one method twice with different options, e.g. dgtr,notta=dgtr")
     p.add_argument("--method-arg", dest="method_args", action="append", default=[], metavar="LABEL.KEY=VALUE",

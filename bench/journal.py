@@ -32,15 +32,19 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from pathlib import Path
 from typing import Any, Iterable
 
 from dgtr.errors import DataError, UsageError
 
-__all__ = ["RunFolder", "atomic_write_text", "RUN_FILES"]
+__all__ = ["RunFolder", "atomic_write_text", "RUN_FILES", "RUN_DIRS"]
 
 MANIFEST, JOURNAL = "manifest.json", "journal.jsonl"
 RUN_FILES = (MANIFEST, JOURNAL, "grasps.csv", "objects.csv", "summary.csv")
+#: folders a run owns: each method's scored grasps, ``predictions/<label>/<code>.npz``
+#: (:func:`baselines.predictions.save_prediction`), written before the object is committed
+RUN_DIRS = ("predictions",)
 
 
 def atomic_write_text(path: Path, text: str) -> None:
@@ -123,12 +127,14 @@ class RunFolder:
         return self
 
     def _clear(self, present: set[str]) -> "RunFolder":
-        foreign = sorted(present - set(RUN_FILES))
+        foreign = sorted(present - set(RUN_FILES) - set(RUN_DIRS))
         if foreign:
             raise UsageError(f"--out {self.out}: --force would delete a run, but the folder also holds "
                              f"{', '.join(foreign[:3])}; choose another --out")
         for name in RUN_FILES:
             (self.out / name).unlink(missing_ok=True)
+        for name in RUN_DIRS:
+            shutil.rmtree(self.out / name, ignore_errors=True)
         self.done, self.finished = {}, False
         return self
 
