@@ -50,6 +50,11 @@ def test_schedule_split_and_augmentation():
     assert len(val) == 10 and not set(train) & set(val) and sorted(train + val) == codes
     with pytest.raises(UsageError):
         split_by_object(codes[:3], 3)
+    from dgtr.model.train import evenly_spaced
+
+    kinds = [f"{k}-{i}" for k in ("a", "b", "c") for i in range(10)]
+    sub = evenly_spaced(kinds, 15)
+    assert len(set(sub)) == 15 and all(sum(c.startswith(k) for c in sub) == 5 for k in "abc")
     # rotating cloud and grasps together is exact: the palm's pose relative to the points is unchanged
     from dgtr.geometry.rotations import quaternion_to_matrix
 
@@ -286,3 +291,15 @@ def test_dgtr_star_reuses_the_tta_of_the_same_batch(tiny_model):
     assert torch.equal(b.joints, c.joints) and torch.equal(b.rotation, c.rotation)
     other = method.DGTRMethod(checkpoint=tiny_model, tta_steps=4).predict(obs, seed=0)[0]
     assert not torch.equal(other.joints, a.joints)  # another TTA setting is not served from the cache
+
+
+def test_max_objects_subsets_before_the_validation_split(tmp_path):
+    """train.max_objects: an evenly spaced subset of the dataset (a training-set-size curve)."""
+    cfg = TrainConfig.default().override(TINY_MODEL + ['train.dataset="mini:train"', "train.max_objects=20",
+                                                       "train.val_objects=4", "train.n_points=128"])
+    tr = Trainer(cfg, tmp_path / "run", progress=False, log=lambda s: None)
+    assert len(tr.split["train"]) == 16 and len(tr.split["val"]) == 4
+    kinds = {c.split("-")[1] for c in tr.split["train"] + tr.split["val"]}
+    assert len(kinds) == 12  # every kind keeps its share
+    with pytest.raises(UsageError, match="max_objects"):
+        Trainer(cfg.override(["train.max_objects=-1"]), tmp_path / "bad", progress=False, log=lambda s: None)

@@ -24,7 +24,9 @@ __all__ = ["TrainSettings", "LossWeights", "TrainConfig", "to_toml"]
 class TrainSettings:
     """The DSMT schedule and the optimiser (see :mod:`dgtr.model.train`).
 
-    dataset: the training dataset spec; val_objects: how many of its objects are held
+    dataset: the training dataset spec; max_objects: use only this many of its objects,
+    evenly spaced over the sorted codes (0: all; a training-set-size curve on one
+    dataset); val_objects: how many of its (remaining) objects are held
     out (by object, every ``n / val_objects``-th code in sorted order) as the validation
     split every choice is made on. Stage lengths are optimiser steps: ``dmt_steps``
     (dynamic matching, no penetration), ``smw_steps`` (static-matching warm-up) and
@@ -35,6 +37,7 @@ class TrainSettings:
     """
 
     dataset: str = "mini:train"
+    max_objects: int = 0
     val_objects: int = 10
     n_points: int = 4096
     seed: int = 0

@@ -60,6 +60,13 @@ def stage_of(step: int, t) -> str:
     return "smw" if step < t.dmt_steps + t.smw_steps else "smpt"
 
 
+def evenly_spaced(codes: list[str], n: int) -> list[str]:
+    """``n`` of the sorted ``codes``, evenly spaced (every kind keeps its share when codes
+    are grouped by kind)."""
+    codes = sorted(codes)
+    return [codes[i * len(codes) // n] for i in range(n)]
+
+
 def split_by_object(codes: list[str], n_val: int) -> tuple[list[str], list[str]]:
     """``(train, val)`` codes: ``n_val`` objects evenly spaced over the sorted codes."""
     codes = sorted(codes)
@@ -128,7 +135,12 @@ class Trainer:
         if t.batch_size < self.world:
             raise UsageError(f"train.batch_size: {t.batch_size} is smaller than the {self.world} ranks")
         ds = open_dataset(t.dataset)
-        train_codes, val_codes = split_by_object(ds.codes, t.val_objects)
+        codes = ds.codes
+        if t.max_objects < 0:
+            raise UsageError(f"train.max_objects: expected 0 (all) or a positive count, got {t.max_objects}")
+        if t.max_objects and t.max_objects < len(codes):
+            codes = evenly_spaced(codes, t.max_objects)
+        train_codes, val_codes = split_by_object(codes, t.val_objects)
         self.data = GraspSetDataset(ds, n_points=t.n_points, seed=t.seed)
         self.train_items = [i for i, it in enumerate(self.data.items) if it[0] in set(train_codes)]
         self.val_items = [i for i, it in enumerate(self.data.items) if it[0] in set(val_codes)]

@@ -2,9 +2,12 @@
 
 Times, on one object and ``B`` hands, each part of one optimiser step separately
 (forward and backward of that part alone, median over repeats; every energy term is
-reported beyond the forward kinematics it needs), then a whole
+reported beyond the forward kinematics it needs; the penetration terms also by the
+all-pairs kernels their culled ones replaced, for the ratio), then a whole
 :func:`~dgtr.synthesis.optimizer.synthesize` run per step (which evaluates the energy
 once per step and adds the optimiser's own work), then the judge per grasp.
+:func:`throughput` measures validated grasps per CPU-second end to end, optionally
+against a baseline git revision in the same run.
 """
 from __future__ import annotations
 
@@ -71,6 +74,10 @@ def profile_synthesis(source: str = "procedural:mug:0", *, scale: float = 0.1, n
         "E_pen (object points inside the hand)": lambda x, T: penetration_energy(hand, T, P),
         "E_hpen (hand points inside the object)": lambda x, T: hand_in_object_energy(hand, obj, T, s),
         "E_spen (self-penetration)": lambda x, T: hand.self_penetration_energy(T),
+        # the kernels the culled ones replaced, for the ratio in one run
+        "E_pen reference (every point x every primitive)": lambda x, T: penetration_energy(hand, T, P, culled=False),
+        "E_hpen dense (every hand point, autograd)": lambda x, T: obj.piece_depth(hand.surface_points(T),
+                                                                                 s[:, None]).sum(-1),
     }
     raw = {k: _time(part(f), repeats) for k, f in parts.items()}
     fk = raw.pop("forward kinematics")
