@@ -102,7 +102,7 @@ def load_predictions(path: str | Path) -> dict[str, GraspBatch]:
         ds = DexGraspNetDataset(path)
         return {code: ds.grasps(code, dtype=torch.float64) for code in ds.codes}
     if path.is_dir():  # 1. per-object NPZ files
-        files = sorted(path.glob("*.npz"))
+        files = sorted(f for f in path.glob("*.npz") if not f.name.endswith(".tmp.npz"))  # not a crash's leftover
         if not files:
             raise MethodError(f"{path}: no <code>.npz files and no dataset/ folder (see `bench run --help`'s "
                               "file: layouts)")
@@ -148,7 +148,8 @@ def load_predictions(path: str | Path) -> dict[str, GraspBatch]:
 
 def _digest(path: Path) -> str:
     h = hashlib.sha256()
-    files = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
+    files = (sorted(p for p in path.rglob("*") if p.is_file() and not p.name.endswith(".tmp.npz"))
+             if path.is_dir() else [path])
     for f in files:
         h.update(str(f.relative_to(path) if path.is_dir() else f.name).encode() + b"\0" + f.read_bytes())
     return h.hexdigest()
@@ -191,8 +192,10 @@ class Predictions(GraspMethod):
         return out
 
     def unmatched_scales(self) -> list[tuple[str, float]]:
-        """(object, scale) pairs with predictions that no observation asked for so far."""
-        return sorted((c, k) for c, by in self._by_scale.items() if c not in self.unknown_objects
+        """(object, scale) pairs with predictions that no observation asked for, among the
+        objects that were predicted (every observation of an object comes in one call)."""
+        asked = {c for c, _ in self._asked}
+        return sorted((c, k) for c, by in self._by_scale.items() if c in asked
                       for k in by if (c, k) not in self._asked)
 
     def describe(self) -> dict:

@@ -427,8 +427,8 @@ def _add_perf(p: argparse.ArgumentParser) -> None:
                    help="also report validated grasps per CPU-second of a built dataset (its manifest.json)")
     p.add_argument("--throughput", default="procedural:box:7,procedural:mug:7,procedural:torus:7",
                    help="synth: mesh sources whose end-to-end validated grasps per CPU-second (one round of "
-                        "--hands hands, mini settings, synthesis + judge) are measured after the step profile; "
-                        "'' skips it")
+                        "--hands hands, mini settings, synthesis + judge, on the CPU) are measured after the step "
+                        "profile, about a minute each; '' skips it")
     p.add_argument("--baseline", default=None, metavar="REV",
                    help="synth: also measure the throughput of git revision REV (a temporary worktree), "
                         "alternating with this tree object by object, and print the ratio")
@@ -467,6 +467,8 @@ def _run_perf(args: argparse.Namespace) -> int:
         print(f"{args.manifest}: {val} validated of {syn} synthesised in {sec:.0f} CPU-s (one thread per "
               f"object): {val / sec:.3f} validated grasps per CPU-second")
     sources = [s for s in args.throughput.split(",") if s]
+    if args.baseline and not sources:
+        raise UsageError("--baseline compares end-to-end throughput: give --throughput SOURCES too")
     if sources:
         _print_throughput(sources, args)
     return 0
@@ -492,8 +494,11 @@ def _print_throughput(sources: list[str], args: argparse.Namespace) -> None:
         print(f"total {code}: {v} validated in {sec:.0f} CPU-s = {v / sec:.3f} validated grasps per CPU-second")
     if args.baseline:
         cur, base = total["current"], total[args.baseline]
-        print(f"ratio current / {args.baseline}: {(cur[0] / cur[1]) / (base[0] / base[1]):.2f}x validated grasps "
-              f"per CPU-second")
+        if base[0] == 0:
+            print(f"ratio current / {args.baseline}: undefined ({args.baseline} validated no grasp; use more --hands)")
+        else:
+            print(f"ratio current / {args.baseline}: {(cur[0] / cur[1]) / (base[0] / base[1]):.2f}x validated "
+                  "grasps per CPU-second")
 
 
 def _run_steps_study(args: argparse.Namespace) -> int:

@@ -293,13 +293,16 @@ def test_dgtr_star_reuses_the_tta_of_the_same_batch(tiny_model):
     assert not torch.equal(other.joints, a.joints)  # another TTA setting is not served from the cache
 
 
-def test_max_objects_subsets_before_the_validation_split(tmp_path):
-    """train.max_objects: an evenly spaced subset of the dataset (a training-set-size curve)."""
+def test_max_objects_subsets_after_the_validation_split(tmp_path):
+    """train.max_objects: an evenly spaced subset of the training objects, after the
+    validation split (a training-set-size curve)."""
     cfg = TrainConfig.default().override(TINY_MODEL + ['train.dataset="mini:train"', "train.max_objects=20",
                                                        "train.val_objects=4", "train.n_points=128"])
     tr = Trainer(cfg, tmp_path / "run", progress=False, log=lambda s: None)
-    assert len(tr.split["train"]) == 16 and len(tr.split["val"]) == 4
-    kinds = {c.split("-")[1] for c in tr.split["train"] + tr.split["val"]}
-    assert len(kinds) == 12  # every kind keeps its share
+    assert len(tr.split["train"]) == 20 and len(tr.split["val"]) == 4
+    full = Trainer(cfg.override(["train.max_objects=0"]), tmp_path / "all", progress=False, log=lambda s: None)
+    assert full.split["val"] == tr.split["val"] and len(full.split["train"]) == 56  # the same validation objects
+    assert set(tr.split["train"]) <= set(full.split["train"])
+    assert len({c.split("-")[1] for c in tr.split["train"]}) == 12  # every kind is kept
     with pytest.raises(UsageError, match="max_objects"):
         Trainer(cfg.override(["train.max_objects=-1"]), tmp_path / "bad", progress=False, log=lambda s: None)

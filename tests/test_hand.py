@@ -224,6 +224,7 @@ def test_depth_inside_equals_clamped_signed_distance(hand64):
     got = hand64.depth_inside(T, pts)
     assert (ref > 0).float().mean() > 0.2
     assert torch.equal(got > 0, ref > 0) and torch.allclose(got, ref, atol=1e-12)
+    assert hand64.depth_inside(T, pts[:, :0]).shape == (4, 0)  # no points
     h32 = HandModel(dtype=torch.float32)
     T32, p32 = T.float(), pts.float()
     assert torch.allclose(h32.depth_inside(T32, p32), h32.signed_distance(T32, p32).clamp_min(0), atol=1e-6)

@@ -69,6 +69,7 @@ def test_every_layout_reads_the_same_grasps(tmp_path):
         for code, g in (("obj-a", a), ("obj-b", b)):
             for qp, s in zip(g.to_qpos(), g.scale.tolist()):
                 w.writerow(dict(code=code, scale=repr(s), **{k: repr(v) for k, v in qp.items()}))
+    (tmp_path / "folder" / "obj-c.npz.tmp.npz").write_bytes(b"a crash's leftover")  # ignored
     for path in ("folder", "one.npz", "dgn", "p.csv"):
         got = load_predictions(tmp_path / path)
         assert sorted(got) == ["obj-a", "obj-b"], path

@@ -268,7 +268,10 @@ class HandModel:
         (point, primitive) pairs within those spheres are evaluated exactly; the sphere test
         is one batched GEMM. Mid-synthesis about 1% of the pairs pass it (64 hands, 1,024
         points of a mug: ``bench perf synth``). Equal to
-        ``signed_distance(...).clamp_min(0)`` (a test).
+        ``signed_distance(...).clamp_min(0)`` (a test). The sphere test has 1 mm of slack
+        on each radius, far above float32 rounding of the GEMM at hand scale; it assumes
+        full-precision float32 matmuls (PyTorch's default; TF32 would need more slack).
+        On CUDA, ties between primitives resolve nondeterministically.
         """
         if points.ndim != 3 or points.shape[-1] != 3 or points.shape[0] != T_obj_link.shape[0]:
             raise ValueError(f"points: expected shape ({T_obj_link.shape[0]}, P, 3), got {tuple(points.shape)}")
@@ -278,7 +281,7 @@ class HandModel:
             # |p - t|^2 - bound^2 per pair, (B, P, G), in one bmm: [p, |p|^2, 1] . [-2t, 1, |t|^2 - bound^2]
             one = points.new_ones(points.shape[:2] + (1,))
             pa = torch.cat([points, (points * points).sum(-1, keepdim=True), one], -1)  # (B, P, 5)
-            ta = torch.cat([-2 * t, one[:, :1].expand(-1, t.shape[1], -1),
+            ta = torch.cat([-2 * t, t.new_ones(t.shape[:2] + (1,)),
                             (t * t).sum(-1, keepdim=True) - self._t["geom_bound2"][:, None]], -1)  # (B, G, 5)
             b, p, g = torch.nonzero(pa @ ta.transpose(1, 2) < 0, as_tuple=True)
             out = points.new_zeros(points.shape[:2])

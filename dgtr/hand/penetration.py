@@ -137,7 +137,7 @@ def penetration_energy(hand, T_obj_link: torch.Tensor, points: torch.Tensor, *,
     (:meth:`HandModel.pair_signed_distance`). ``culled=False`` runs the reference, every
     point against every primitive (:func:`sum_inside`): the same value, and the same
     gradient except where two primitives tie for deepest (a test; ``bench perf synth``
-    times both)."""
+    times both). Deterministic on the CPU; on CUDA the per-hand sums use atomic adds."""
     if not culled:
         with torch.no_grad():
             sd_all = hand.signed_distance(T_obj_link.detach(), points.detach())  # (B, P)

@@ -24,11 +24,11 @@ __all__ = ["TrainSettings", "LossWeights", "TrainConfig", "to_toml"]
 class TrainSettings:
     """The DSMT schedule and the optimiser (see :mod:`dgtr.model.train`).
 
-    dataset: the training dataset spec; max_objects: use only this many of its objects,
-    evenly spaced over the sorted codes (0: all; a training-set-size curve on one
-    dataset); val_objects: how many of its (remaining) objects are held
+    dataset: the training dataset spec; val_objects: how many of its objects are held
     out (by object, every ``n / val_objects``-th code in sorted order) as the validation
-    split every choice is made on. Stage lengths are optimiser steps: ``dmt_steps``
+    split every choice is made on; max_objects: train on only this many of the other
+    objects, evenly spaced over their sorted codes (0: all; a training-set-size curve
+    on one dataset, with the same validation objects at every size). Stage lengths are optimiser steps: ``dmt_steps``
     (dynamic matching, no penetration), ``smw_steps`` (static-matching warm-up) and
     ``smpt_steps`` (static matching with penetration and distance losses).
     ``aux_loss``: every decoder layer's output gets the losses (DETR; the paper), else

@@ -61,8 +61,8 @@ def stage_of(step: int, t) -> str:
 
 
 def evenly_spaced(codes: list[str], n: int) -> list[str]:
-    """``n`` of the sorted ``codes``, evenly spaced (every kind keeps its share when codes
-    are grouped by kind)."""
+    """``n`` of the sorted ``codes``, evenly spaced (with codes grouped by kind, each kind
+    keeps about its share)."""
     codes = sorted(codes)
     return [codes[i * len(codes) // n] for i in range(n)]
 
@@ -135,12 +135,11 @@ class Trainer:
         if t.batch_size < self.world:
             raise UsageError(f"train.batch_size: {t.batch_size} is smaller than the {self.world} ranks")
         ds = open_dataset(t.dataset)
-        codes = ds.codes
         if t.max_objects < 0:
             raise UsageError(f"train.max_objects: expected 0 (all) or a positive count, got {t.max_objects}")
-        if t.max_objects and t.max_objects < len(codes):
-            codes = evenly_spaced(codes, t.max_objects)
-        train_codes, val_codes = split_by_object(codes, t.val_objects)
+        train_codes, val_codes = split_by_object(ds.codes, t.val_objects)
+        if t.max_objects and t.max_objects < len(train_codes):  # the same validation objects at every size
+            train_codes = evenly_spaced(train_codes, t.max_objects)
         self.data = GraspSetDataset(ds, n_points=t.n_points, seed=t.seed)
         self.train_items = [i for i, it in enumerate(self.data.items) if it[0] in set(train_codes)]
         self.val_items = [i for i, it in enumerate(self.data.items) if it[0] in set(val_codes)]

@@ -219,8 +219,9 @@ class ObjectModel:
                         piece_of=np.asarray(piece_of), planes=pl,
                         piece_box_lo=np.stack([p.bounds[0] for p in pieces]),
                         piece_box_hi=np.stack([p.bounds[1] for p in pieces]),
-                        # squared half diagonal of each piece's box, with slack: piece_depth's cull
-                        piece_box_bound2=np.array([(np.linalg.norm(p.extents) / 2 * 1.001 + 1e-6) ** 2
+                        # squared half diagonal of each piece's box, with 1e-3 (normalised) of
+                        # slack, far above float32 rounding of the GEMM: piece_depth's cull
+                        piece_box_bound2=np.array([(np.linalg.norm(p.extents) / 2 + 1e-3) ** 2
                                                    for p in pieces]))
         self._surface_cache: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         self.device, self.dtype = torch.device("cpu"), dtype

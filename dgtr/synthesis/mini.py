@@ -31,7 +31,9 @@ def _scale(code: str, source: str, max_span: float | None = None) -> float:
     """A DexGraspNet scale drawn from the code, capped so that the object's thinnest
     oriented-bounding-box extent is at most :data:`MAX_GRASP_WIDTH` (else the smallest
     scale): a 23 cm ball is not a one-hand grasp (0 of 128 hands held one:
-    ``bench synth procedural:sphere:100 --scale 0.12 --out DIR``)."""
+    ``bench synth procedural:sphere:100 --scale 0.12 --out DIR``). ``max_span``: also cap
+    the middle extent (the bigger split's :data:`~dgtr.data.mini.MAX_GRASP_SPAN`; None for
+    the mini benchmark, whose scales are fixed)."""
     from dgtr.objects.sources import load_source
 
     h = int.from_bytes(hashlib.sha256(code.encode()).digest()[:4], "little")

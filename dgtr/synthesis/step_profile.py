@@ -146,9 +146,11 @@ import torch
 torch.set_num_threads(1)
 from dgtr.synthesis.mini import MINI_SETTINGS
 from dgtr.synthesis.pipeline import ObjectJob, synthesize_object
+import re
 src, scale, hands = sys.argv[1], float(sys.argv[2]), int(sys.argv[3])
 settings = dataclasses.replace(MINI_SETTINGS, hands_per_round=hands, max_rounds=1)
-o = synthesize_object(ObjectJob(src.replace(":", "-"), src, scale), settings)
+code = re.sub(r"[^A-Za-z0-9_-]", "_", src.rpartition("/")[2])
+o = synthesize_object(ObjectJob(code, src, scale), settings)
 print(json.dumps(dict(hands=int(len(o["success_all"])), validated=int(o["success_all"].sum()),
                       seconds_synthesis=float(o["seconds_synthesis"]), seconds_judge=float(o["seconds_judge"]))))
 """
@@ -160,7 +162,8 @@ def _measure(root, source: str, scale: float, hands: int) -> dict:
     import subprocess
     import sys
 
-    env = dict(os.environ, PYTHONPATH=str(root), OMP_NUM_THREADS="1")
+    # CPU-seconds: the GPU, if any, is hidden (synthesize_object would use it)
+    env = dict(os.environ, PYTHONPATH=str(root), OMP_NUM_THREADS="1", CUDA_VISIBLE_DEVICES="")
     proc = subprocess.run([sys.executable, "-c", _THROUGHPUT_SCRIPT, source, str(scale), str(hands)],
                           cwd=root, env=env, capture_output=True, text=True)
     if proc.returncode:
@@ -172,7 +175,8 @@ def throughput(sources: list[str], *, scale: float = 0.1, hands: int = 64, basel
                progress=None) -> list[dict]:
     """Validated grasps per CPU-second, end to end: for each mesh source, one round of
     ``hands`` hands with the mini benchmark's settings (synthesis + the six-direction
-    judge, one thread, seconds as the dataset manifest counts them).
+    judge, one thread, on the CPU even where a GPU is present, seconds as the dataset
+    manifest counts them).
 
     With ``baseline`` (a git revision), the same measurement runs on that revision too,
     checked out in a temporary ``git worktree``, alternating with this tree object by
