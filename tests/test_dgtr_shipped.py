@@ -16,7 +16,8 @@ def test_shipped_checkpoint_is_complete_and_small():
     assert files["weights.pt"] < 20 * 2**20  # the limit
     doc = json.loads((SHIPPED_CHECKPOINT / "config.json").read_text())
     # the config the run dumped is the one the weights were saved with
-    assert TrainConfig.from_toml(SHIPPED_CHECKPOINT / "config.toml").to_dict() == doc["config"]
+    # (compared as configs: a field added since the run reads as its default in both)
+    assert TrainConfig.from_toml(SHIPPED_CHECKPOINT / "config.toml") == TrainConfig.from_dict(doc["config"])
     assert doc["meta"]["trained_steps"] == TrainConfig.from_dict(doc["config"]).train.total_steps
     state = torch.load(SHIPPED_CHECKPOINT / "weights.pt", weights_only=True)
     assert not any(k.startswith(("optim.", "matching.")) for k in state)  # weights only

@@ -308,7 +308,7 @@ class Trainer:
 
     def load(self, path: str | Path) -> None:
         config, state = load_checkpoint(path, method=METHOD_NAME)
-        if config != self.cfg.to_dict():
+        if TrainConfig.from_dict(config) != self.cfg:  # fields added since fill in their defaults
             raise UsageError(f"{path}: a checkpoint of another configuration; use a new --out or the same config")
         meta = json.loads((Path(path) / "config.json").read_text())["meta"]
         self.model.load_state_dict({k[6:]: v for k, v in state.items() if k.startswith("model.")})
