@@ -357,7 +357,7 @@ def _add_build_mini(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-objects", type=positive_int, default=None,
                    help="only the first N objects of the list (a trial run; needs --out elsewhere)")
     p.add_argument("--full", action="store_true",
-                   help="build the bigger training split's 264 extra objects instead (mini:train-full = mini:train + "
+                   help="build the bigger training split's 248 extra objects instead (mini:train-full = mini:train + "
                         "these), into dgtr/data/mini_full (work folder runs/mini-full-work), with its own settings "
                         "(3 rounds, target 40, coacd capped at 16 pieces); the test split is not touched")
 

@@ -12,8 +12,8 @@ width (:data:`MAX_GRASP_WIDTH`).
   20 objects, 6 of them real.
 
 The bigger training split ``mini:train-full`` (:func:`full_specs`): the 60 train
-objects plus 264 more (seeds 5-21 of each kind, seeds 0-19 of the plate, thinbox and
-hammer), built into :data:`FULL_ROOT` by ``bench build-mini --full --workers 2``; only
+objects plus 248 more (seeds 5-25 of the 8 convex kinds, 5-21 of torus and mug; seeds
+0-19 of plate and thinbox, 0-5 of hammer), built into :data:`FULL_ROOT` by ``bench build-mini --full --workers 2``; only
 objects with at least :data:`FULL_MIN_VALIDATED` validated grasps enter it. The test
 split is the same 20 objects either way.
 
@@ -38,8 +38,14 @@ __all__ = ["MINI_ROOT", "FULL_ROOT", "DEXGRASPNET_SCALES", "MAX_GRASP_WIDTH", "M
 MINI_ROOT = Path(__file__).with_name("mini")
 #: the bigger training split's extra objects (``mini:train-full`` = ``mini:train`` + these)
 FULL_ROOT = Path(__file__).with_name("mini_full")
-FULL_SEEDS = range(5, 22)  # 17 more seeds of each mini kind
-EXTRA_KIND_SEEDS = range(20)  # the kinds only the bigger split has
+#: more seeds of each mini kind. coacd takes minutes per bowl, L-shape, mug or hammer (on
+#: top of about 40 s of synthesis): the convex kinds get 21 more seeds, torus and mug 17,
+#: bowl and L-shape none (mini:train has 5 of each)
+FULL_SEEDS = {kind: range(5, 26) for kind in ("box", "cylinder", "sphere", "capsule", "ellipsoid", "cone",
+                                             "superquadric", "polytope")} | {"torus": range(5, 22),
+                                                                             "mug": range(5, 22)}
+#: seeds of the kinds only the bigger split has
+EXTRA_KIND_SEEDS = {"plate": range(20), "thinbox": range(20), "hammer": range(6)}
 #: an extra object enters ``mini:train-full`` with at least this many validated grasps
 FULL_MIN_VALIDATED = 32
 DEXGRASPNET_SCALES = (0.06, 0.08, 0.10, 0.12, 0.15)
@@ -66,12 +72,13 @@ def mini_specs() -> list[tuple[str, str, str]]:
 
 
 def full_specs() -> list[tuple[str, str, str]]:
-    """``(code, source, "train")`` of the bigger split's 264 extra objects: seeds 5-21 of
-    each mini kind and seeds 0-19 of each of :data:`~dgtr.objects.procedural.EXTRA_KINDS`
-    (never a test seed: a test). Needs no mesh."""
-    specs = [(f"proc-{kind}-{seed:03d}", f"procedural:{kind}:{seed}", "train") for kind in KINDS for seed in FULL_SEEDS]
+    """``(code, source, "train")`` of the bigger split's 248 extra objects
+    (:data:`FULL_SEEDS`, :data:`EXTRA_KIND_SEEDS`; never a test seed: a test). Needs no
+    mesh."""
+    specs = [(f"proc-{kind}-{seed:03d}", f"procedural:{kind}:{seed}", "train")
+             for kind in KINDS for seed in FULL_SEEDS.get(kind, ())]
     specs += [(f"proc-{kind}-{seed:03d}", f"procedural:{kind}:{seed}", "train")
-              for kind in EXTRA_KINDS for seed in EXTRA_KIND_SEEDS]
+              for kind in EXTRA_KINDS for seed in EXTRA_KIND_SEEDS[kind]]
     return specs
 
 

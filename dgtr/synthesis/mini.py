@@ -51,7 +51,7 @@ def mini_jobs() -> list[ObjectJob]:
 
 
 def full_jobs() -> list[ObjectJob]:
-    """The bigger split's 264 extra jobs (:func:`~dgtr.data.mini.full_specs`), scaled as
+    """The bigger split's 248 extra jobs (:func:`~dgtr.data.mini.full_specs`), scaled as
     the mini's and also capped by :data:`~dgtr.data.mini.MAX_GRASP_SPAN` across the
     middle direction (plates)."""
     return [ObjectJob(code, src, _scale(code, src, MAX_GRASP_SPAN), split) for code, src, split in full_specs()]
