@@ -80,6 +80,11 @@ class GraspMethod(abc.ABC):
         its observation's. An empty batch is allowed (it scores as an object with no
         grasps). ``seed`` seeds any sampling: the same seed gives the same grasps."""
 
+    def run_notes(self, codes: Sequence[str]) -> list[str]:
+        """One-line notes for the end of a run over ``codes`` (e.g. inputs it was given
+        that no observation used). Default: none."""
+        return []
+
     def n_parameters(self) -> int | None:
         """Number of learned parameters (``None``: not a learned method). Default:
         counted from a ``model`` attribute that is a ``torch.nn.Module``."""

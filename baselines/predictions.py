@@ -185,11 +185,18 @@ class Predictions(GraspMethod):
             self._asked.add((o.code, key))
             idx = self._by_scale.get(o.code, {}).get(key)
             if idx is None:
-                out.append(GraspBatch(torch.zeros(0, 3), torch.zeros(0, 3, 3), torch.zeros(0, 22),
-                                      torch.full((0,), float(o.scale))))
+                out.append(GraspBatch.empty())
             else:
                 out.append(self.grasps[o.code][torch.as_tensor(idx)])
         return out
+
+    def run_notes(self, codes: Sequence[str]) -> list[str]:
+        in_run = set(codes)
+        stray = [(c, k) for c, k in self.unmatched_scales() if c in in_run]
+        if not stray:
+            return []
+        return [f"predictions at {len(stray)} (object, scale) pair(s) the dataset does not evaluate, not scored: "
+                + ", ".join(f"{c} at {k:g}" for c, k in stray[:5]) + (" ..." if len(stray) > 5 else "")]
 
     def unmatched_scales(self) -> list[tuple[str, float]]:
         """(object, scale) pairs with predictions that no observation asked for, among the

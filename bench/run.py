@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from baselines.method import GraspMethod, MethodError
-from baselines.predictions import Predictions, save_prediction
+from baselines.predictions import save_prediction
 from baselines.registry import MethodSpec, build_method
 from bench.evaluate import OBSERVATION_POINTS, evaluate_object, observations
 from bench.summary import summarise_run, write_summary
@@ -66,10 +66,6 @@ def _check_output(label: str, obs, out) -> list[GraspBatch]:
                               f"{sorted(set(np.round(s.numpy(), 6).tolist()))[:3]}; "
                               "each grasp must carry its observation's scale")
     return list(out)
-
-
-def _no_grasps() -> GraspBatch:
-    return GraspBatch(torch.zeros(0, 3), torch.zeros(0, 3, 3), torch.zeros(0, 22), torch.zeros(0))
 
 
 def dataset_digest(ds, codes: list[str]) -> str:
@@ -189,7 +185,7 @@ def run_benchmark(*, dataset: str, methods: list[MethodSpec], protocol: str = "d
                         parts = [p[:grasps_per_object] if grasps_per_object else p for p in parts]
                         grasps = GraspBatch.cat(parts) if parts else None
                         save_prediction(out / "predictions" / spec.label / f"{code}.npz",
-                                        grasps if grasps is not None else _no_grasps())
+                                        grasps if grasps is not None else GraspBatch.empty())
                         if grasps is None or len(grasps) == 0:
                             folder.commit(spec.label, code, [], empty_object_row(spec.label, code))
                         else:
@@ -203,14 +199,9 @@ def run_benchmark(*, dataset: str, methods: list[MethodSpec], protocol: str = "d
         folder.close()
         if bar:
             bar.close()
-    in_run = set(codes)
     for spec, method in zip(methods, built):
-        if isinstance(method, Predictions):
-            stray = [(c, k) for c, k in method.unmatched_scales() if c in in_run]
-            if stray:
-                log(f"{spec.label}: predictions at {len(stray)} (object, scale) pair(s) the dataset does not "
-                    f"evaluate, not scored: " + ", ".join(f"{c} at {k:g}" for c, k in stray[:5])
-                    + (" ..." if len(stray) > 5 else ""))
+        for note in method.run_notes(codes):
+            log(f"{spec.label}: {note}")
     folder.write_tables(order, GRASP_COLUMNS, OBJECT_COLUMNS)
     rows = summarise_run(out, protocol=proto.name, methods=labels)
     write_summary(out / "summary.csv", rows)

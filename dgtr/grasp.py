@@ -173,6 +173,12 @@ class GraspBatch:
         f = lambda x: x.to(device=device, dtype=dtype)  # noqa: E731
         return GraspBatch(f(self.translation), f(self.rotation), f(self.joints), f(self.scale))
 
+    @classmethod
+    def empty(cls, dtype: torch.dtype = torch.float32) -> "GraspBatch":
+        """A batch of no grasps (an observation a method has nothing for)."""
+        z = torch.zeros(0, dtype=dtype)
+        return cls(z.reshape(0, 3), z.reshape(0, 3, 3), z.reshape(0, NUM_JOINTS), z)
+
     @staticmethod
     def cat(batches: Iterable["GraspBatch"]) -> "GraspBatch":
         bs = list(batches)

@@ -94,25 +94,26 @@ class DexGraspNetDataset:
 
     @property
     def codes(self) -> list[str]:
-        if not self.parts:
-            return self._own_codes()
-        owner: dict[str, DexGraspNetDataset] = {}
-        for ds in (self, *self.parts):
-            for c in (ds._own_codes() if ds is self else ds.codes):
+        return sorted(self._owners()) if self.parts else self._own_codes()
+
+    def _owners(self) -> dict[str, "DexGraspNetDataset"]:
+        """``{code: the part (or this dataset) that holds it}``, rebuilt and kept."""
+        owner = dict.fromkeys(self._own_codes(), self)
+        for part in self.parts:
+            for c in part.codes:
                 if c in owner:
-                    raise DatasetError(f"object {c!r} is in both {owner[c].root} and {ds.root}: the parts of one "
+                    raise DatasetError(f"object {c!r} is in both {owner[c].root} and {part.root}: the parts of one "
                                        "dataset must hold different objects")
-                owner[c] = ds
+                owner[c] = part
         self._owner = owner
-        return sorted(owner)
+        return owner
 
     def _home(self, code: str) -> "DexGraspNetDataset":
         """The part (or this dataset) that holds ``code``."""
         if not self.parts:
             return self
-        if self._owner is None or code not in self._owner:
-            self.codes  # noqa: B018 -- builds the owner map
-        return self._owner.get(code, self) if self._owner else self
+        owner = self._owner if self._owner is not None and code in self._owner else self._owners()
+        return owner.get(code, self)
 
     def grasp_path(self, code: str) -> Path:
         home = self._home(code)

@@ -220,8 +220,14 @@ class HandModel:
         """
         if index is None:
             return self._transform(T_obj_link, self._t["surface_p_link"], self.surface_link)
-        p = self._t["surface_p_link"][index]  # (B, k, 3)
-        T = T_obj_link[torch.arange(len(index), device=index.device)[:, None], self.surface_link[index]]
+        batch = torch.arange(len(index), device=index.device)[:, None].expand_as(index)
+        return self.surface_point_pairs(T_obj_link, batch, index)
+
+    def surface_point_pairs(self, T_obj_link: torch.Tensor, batch: torch.Tensor, index: torch.Tensor) -> torch.Tensor:
+        """Surface point ``index`` of hand ``batch`` (long tensors of one shape ``S``) ->
+        ``(*S, 3)`` in the object frame."""
+        p = self._t["surface_p_link"][index]  # (*S, 3)
+        T = T_obj_link[batch, self.surface_link[index]]  # (*S, 4, 4)
         return (T[..., :3, :3] @ p[..., None]).squeeze(-1) + T[..., :3, 3]
 
     def contact_candidates(self, T_obj_link: torch.Tensor) -> torch.Tensor:

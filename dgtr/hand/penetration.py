@@ -11,7 +11,9 @@ computed here, from :meth:`HandModel.signed_distance` (positive inside):
 - :func:`penetration_energy`: ``sum_p relu(sd_hand(p))``, differentiable, for the
   synthesis energy ``E_pen`` and the learned methods' penetration losses (``exponent=2``:
   the squared depths, DGTR's object-penetration loss).
-- :func:`sum_inside`: the exact, cheap gradient pattern both energies share.
+- :func:`sum_inside`: the exact, cheap gradient pattern of the reference kernel
+  (``penetration_energy(..., culled=False)``); the default, culled one differentiates
+  one (point, primitive) pair per point inside (:meth:`HandModel.depth_inside`).
 - :func:`hand_in_object_depth`: the other side -- the deepest of the hand's own surface
   points inside the object. The paper's Pen looks only at object points, so a hand
   buried inside the object scores Pen 0; the judge's gate and ``eta_np`` therefore

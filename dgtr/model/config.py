@@ -28,7 +28,8 @@ class TrainSettings:
     out (by object, every ``n / val_objects``-th code in sorted order) as the validation
     split every choice is made on; max_objects: train on only this many of the other
     objects, evenly spaced over their sorted codes (0: all; a training-set-size curve
-    on one dataset, with the same validation objects at every size). Stage lengths are optimiser steps: ``dmt_steps``
+    on one dataset, with the same validation objects at every size). Stage lengths are
+    optimiser steps: ``dmt_steps``
     (dynamic matching, no penetration), ``smw_steps`` (static-matching warm-up) and
     ``smpt_steps`` (static matching with penetration and distance losses).
     ``aux_loss``: every decoder layer's output gets the losses (DETR; the paper), else

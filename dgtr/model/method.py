@@ -132,7 +132,7 @@ class DGTRMethod(GraspMethod):
         torch.manual_seed(seed)
         clouds = [self._cloud(o) for o in observations]
         ok = [i for i, c in enumerate(clouds) if c is not None]
-        out: list[GraspBatch] = [_empty(o.scale) for o in observations]
+        out: list[GraspBatch] = [GraspBatch.empty() for _ in observations]
         if not ok:
             return out
         preds = self._raw(torch.stack([clouds[i] for i in ok]), [observations[i].scale for i in ok])
@@ -163,6 +163,3 @@ class DGTRMethod(GraspMethod):
 #: batch once (AB-TTA is deterministic; the cache changes no number)
 _TTA_CACHE: dict[tuple, GraspBatch] = {}
 
-
-def _empty(scale: float) -> GraspBatch:
-    return GraspBatch(torch.zeros(0, 3), torch.zeros(0, 3, 3), torch.zeros(0, 22), torch.full((0,), float(scale)))

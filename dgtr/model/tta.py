@@ -77,10 +77,11 @@ cost is linear in steps).
 
 Invalid grasps (:meth:`GraspBatch.valid_mask` false) come back unchanged. The work runs
 on the hand's device and dtype; the grasps and points must be on that device. Each step
-costs one hand-vs-cloud signed-distance pass (:func:`penetration_energy`) and one
-nearest-point search per grasp: 8-10 ms per grasp and step on one CPU thread for a
-4,096-point cloud, linear in grasps and steps (100 steps: 13 s for 16 grasps, 323 s for
-16 grasps of each of 20 objects; the default 200 steps twice that).
+costs one hand-vs-cloud signed-distance pass (:func:`penetration_energy`, culled) and one
+nearest-point search per grasp, linear in grasps and steps: 16 grasps on a 4,096-point
+cloud take 7.3 s for the default 200 steps on 2 CPU threads, about 2.3 ms per grasp and
+step (``tests/benchmarks/test_perf_dgtr_tta.py``; before the culled kernel 8-10 ms on
+one thread).
 
 Shapes: ``B`` grasps, ``P`` cloud points, ``K`` keypoints.
 """

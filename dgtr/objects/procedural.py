@@ -127,15 +127,15 @@ KINDS = tuple(_MAKERS)
 #: which fixes the mini benchmark's object list
 EXTRA_KINDS = tuple(_EXTRA_MAKERS)
 ALL_KINDS = KINDS + EXTRA_KINDS
-_MAKERS.update(_EXTRA_MAKERS)
+_ALL_MAKERS = {**_MAKERS, **_EXTRA_MAKERS}
 
 
 def make_shape(kind: str, seed: int) -> trimesh.Trimesh:
     """A watertight mesh of ``kind`` with proportions drawn from ``seed`` (not normalised)."""
-    if kind not in _MAKERS:
+    if kind not in _ALL_MAKERS:
         raise ValueError(f"kind: unknown shape {kind!r}; available: {', '.join(ALL_KINDS)}")
     rng = np.random.default_rng(seed)
-    mesh = _MAKERS[kind](rng)
+    mesh = _ALL_MAKERS[kind](rng)
     # a random orientation, so that shapes do not all align with the axes
     mesh.apply_transform(trimesh.transformations.random_rotation_matrix(rng.random(3)))
     return repair_mesh(mesh, name=f"procedural {kind} seed {seed}")

@@ -84,9 +84,7 @@ def hand_in_object_energy(hand, obj, T: torch.Tensor, scale: torch.Tensor) -> to
         b, n = torch.nonzero(depth > 0, as_tuple=True)
     out = T.new_zeros(len(T)) + 0 * T.sum()  # keeps the graph connected
     if len(b):
-        link = hand.surface_link[n]
-        Tl = T[b, link]  # (M, 4, 4)
-        p = (Tl[:, :3, :3] @ hand._t["surface_p_link"][n][..., None]).squeeze(-1) + Tl[:, :3, 3]  # (M, 3)
+        p = hand.surface_point_pairs(T, b, n)  # (M, 3)
         d = obj.plane_depth(p.to(obj.dtype), plane[b, n], scale[b].to(obj.dtype)).clamp_min(0).to(T.dtype)
         out = out.index_add(0, b, d)
     return out
