@@ -240,3 +240,7 @@ def parse_method_specs(methods: str, method_args: list[str] | None = None) -> li
 
 register_lazy("gt", "baselines.ground_truth:GroundTruth")
 register_lazy("dgtr", "dgtr.model.method:DGTRMethod")
+register_lazy("ddg", "baselines.ddg:DDGMethod")
+register_lazy("grasptta", "baselines.grasptta:GraspTTAMethod")
+register_lazy("unidexgrasp", "baselines.unidexgrasp:UniDexGraspMethod")
+register_lazy("scenediffuser", "baselines.scenediffuser:SceneDiffuserMethod")

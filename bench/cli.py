@@ -540,7 +540,10 @@ def _run_judge_timing(args: argparse.Namespace) -> int:
 
 
 def _add_train(p: argparse.ArgumentParser) -> None:
-    p.add_argument("method", choices=["dgtr"], help="what to train (dgtr: DSMT training, dgtr/model/train.py)")
+    p.add_argument("method", choices=["dgtr", *BASELINE_RECIPES],
+                   help="what to train: dgtr (the three DSMT stages, dgtr/model/train.py), or a baseline (one "
+                        "trainer for all, baselines/training.py): contactnet (shared by grasptta and unidexgrasp), "
+                        "ddg, grasptta, unidexgrasp, scenediffuser")
     p.add_argument("--config", type=Path, default=None,
                    help="a TOML file with [model], [train], [loss] sections (default: the built-in defaults, "
                         "the paper's configuration); dumped to OUT/config.toml")
@@ -552,6 +555,8 @@ def _add_train(p: argparse.ArgumentParser) -> None:
 
 
 def _run_train(args: argparse.Namespace) -> int:
+    if args.method != "dgtr":
+        return _run_train_baseline(args)
     from dgtr.model.config import TrainConfig
     from dgtr.model.train import Trainer
 
@@ -570,8 +575,37 @@ def _run_train(args: argparse.Namespace) -> int:
     return 0
 
 
+#: bench train's baselines -> their Recipe ("module:Class")
+BASELINE_RECIPES = {"contactnet": "baselines.contactnet:ContactNetRecipe", "ddg": "baselines.ddg:DDGRecipe",
+                    "grasptta": "baselines.grasptta:GraspTTARecipe",
+                    "unidexgrasp": "baselines.unidexgrasp:UniDexGraspRecipe",
+                    "scenediffuser": "baselines.scenediffuser:SceneDiffuserRecipe"}
+
+
+def baseline_recipe(name: str):
+    import importlib
+
+    module, _, cls = BASELINE_RECIPES[name].partition(":")
+    return getattr(importlib.import_module(module), cls)()
+
+
+def _run_train_baseline(args: argparse.Namespace) -> int:
+    from baselines.training import BaselineTrainer, MethodConfig
+
+    recipe = baseline_recipe(args.method)
+    cfg = MethodConfig.from_toml(recipe, args.config) if args.config else recipe.default_config()
+    cfg = cfg.override(recipe, args.overrides)
+    args._resume_hint = f"checkpoints are kept in {args.out}; rerun the same command to resume"
+    trainer = BaselineTrainer(recipe, cfg, args.out, progress=sys.stderr.isatty(),
+                              log=lambda line: print(line, file=sys.stderr, flush=True))
+    model = trainer.run()
+    print(f"wrote {model} (config {args.out / 'config.toml'}, losses {args.out / 'losses.csv'}; "
+          f"{trainer.seconds:.0f} s of training)")
+    return 0
+
+
 def _add_ship(p: argparse.ArgumentParser) -> None:
-    p.add_argument("method", choices=["dgtr"], help="the trained method (dgtr)")
+    p.add_argument("method", choices=["dgtr", *BASELINE_RECIPES], help="the trained method")
     p.add_argument("run", type=Path, help="a bench train folder (its model/ holds the final weights)")
     p.add_argument("--out", type=Path, required=True,
                    help="the checkpoint folder to write (config.json, float16 weights.pt, config.toml, losses.csv, "
@@ -581,7 +615,7 @@ def _add_ship(p: argparse.ArgumentParser) -> None:
 def _run_ship(args: argparse.Namespace) -> int:
     from dgtr.model.ship import ship
 
-    print(f"wrote {ship(args.run, args.out)}")
+    print(f"wrote {ship(args.run, args.out, method=args.method)}")
     return 0
 
 
@@ -592,7 +626,7 @@ def _fmt(x, nd: int) -> str:
 COMMANDS = {
     "inspect": ("show what a dataset folder holds: objects, grasps, scales, problems", _add_inspect, _run_inspect),
     "run": ("evaluate methods on a dataset: MuJoCo six-direction test, Q1, Pen, diversity", _add_run, _run_run),
-    "train": ("train a learned method (dgtr: the three DSMT stages; resumable)", _add_train, _run_train),
+    "train": ("train a learned method (dgtr: the three DSMT stages; a baseline: baselines/training.py; resumable)", _add_train, _run_train),
     "ship": ("write a shippable checkpoint (float16 weights, config, loss log) from a bench train folder",
              _add_ship, _run_ship),
     "synth": ("synthesise grasps for meshes (DexGraspNet energy + optimiser), keep those that pass the "

@@ -23,12 +23,12 @@ __all__ = ["ship"]
 COPIED = ("config.toml", "losses.csv", "split.json")
 
 
-def ship(run: str | Path, dest: str | Path, *, dtype: torch.dtype = torch.float16) -> Path:
+def ship(run: str | Path, dest: str | Path, *, dtype: torch.dtype = torch.float16, method: str = "dgtr") -> Path:
     """``run/model`` -> ``dest`` (see the module doc); returns ``dest``."""
     import json
 
     run, dest = Path(run), Path(dest)
-    config, state = load_checkpoint(run / "model", method="dgtr")
+    config, state = load_checkpoint(run / "model", method=method)
     meta = json.loads((run / "model" / "config.json").read_text()).get("meta", {})
     stored, worst = {}, 0.0
     for k, v in state.items():
@@ -41,7 +41,7 @@ def ship(run: str | Path, dest: str | Path, *, dtype: torch.dtype = torch.float1
         else:
             stored[k] = v
     dest.mkdir(parents=True, exist_ok=True)
-    save_checkpoint(dest, method="dgtr", config=config, state_dict=stored,
+    save_checkpoint(dest, method=method, config=config, state_dict=stored,
                     meta=dict(meta, stored_dtype=str(dtype).removeprefix("torch."),
                               max_rounding_error=worst, run=str(run)))
     for name in COPIED:
