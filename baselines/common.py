@@ -8,6 +8,7 @@ imported, not copied) in one of two sizes (:data:`ENCODERS`):
   256/128/64, k 32/16/8. Every baseline table of this project uses it, so the comparison
   with DGTR is at one encoder size.
 - ``"paper"``: DGTR's paper configuration, 4,096 points, centroids 1024/512/128.
+- ``"tiny"``: 128 points, centroids 32/16/8, k 8/4/4: for the tests only.
 
 :class:`ObjectEncoder` returns the encoder's ``M`` point features and their max-pool
 (a global code, ``(B, 256)``): the generative baselines condition on the global code,
@@ -41,7 +42,8 @@ __all__ = ["ENCODERS", "ObjectEncoder", "GraspCodec", "GRASP_DIM", "TRANSLATION_
            "contact_distance", "mlp", "random_rotations", "fit_cloud"]
 
 #: encoder name -> (input points, set-abstraction centroids, k)
-ENCODERS = {"cpu": (1024, (256, 128, 64), (32, 16, 8)), "paper": (4096, (1024, 512, 128), (32, 16, 8))}
+ENCODERS = {"cpu": (1024, (256, 128, 64), (32, 16, 8)), "paper": (4096, (1024, 512, 128), (32, 16, 8)),
+            "tiny": (128, (32, 16, 8), (8, 4, 4))}
 GRASP_DIM = 31
 #: metres per axis; DGTR's translation head's range (DGTRConfig.translation_range)
 TRANSLATION_RANGE = 0.22

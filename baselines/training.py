@@ -87,7 +87,12 @@ class MethodConfig:
         extra = set(d) - set(_SECTIONS)
         if extra:
             raise UsageError(f"{where}: unknown section(s) {sorted(extra)}; expected {', '.join(_SECTIONS)}")
-        return MethodConfig(model=_build(recipe.ModelConfig, d.get("model", {}), f"{where}: [model]"),
+        model = _build(recipe.ModelConfig, d.get("model", {}), f"{where}: [model]")
+        from baselines.common import ENCODERS
+
+        if getattr(model, "encoder", "cpu") not in ENCODERS:
+            raise UsageError(f"{where}: [model] encoder = {model.encoder!r}; expected one of {', '.join(ENCODERS)}")
+        return MethodConfig(model=model,
                             train=_build(BaselineTrainSettings, {**recipe.train_defaults, **d.get("train", {})},
                                          f"{where}: [train]"),
                             loss=_build(recipe.LossConfig, d.get("loss", {}), f"{where}: [loss]"))

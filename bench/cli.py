@@ -407,10 +407,20 @@ def _run_build_full(args: argparse.Namespace) -> int:
 
 
 def _add_perf(p: argparse.ArgumentParser) -> None:
-    p.add_argument("what", choices=["synth", "steps", "judge"],
+    p.add_argument("what", choices=["synth", "steps", "judge", "latency"],
                    help="synth: where grasp-synthesis time goes; steps: validated yield and throughput "
                         "against the optimiser's step count (--steps, --objects); judge: hold-test time per "
-                        "grasp, bare mj_step cost and 1- vs 2-worker throughput on --root")
+                        "grasp, bare mj_step cost and 1- vs 2-worker throughput on --root; latency: each of "
+                        "--methods' predict time at batch 1 (one observation of --dataset), median of --repeats")
+    p.add_argument("--methods", default="dgtr", metavar="[LABEL=]METHOD,...",
+                   help="latency: the methods, as in bench run (default dgtr)")
+    p.add_argument("--method-arg", dest="method_args", action="append", default=[], metavar="LABEL.KEY=VALUE",
+                   help="latency: an option of one method (repeatable), as in bench run")
+    p.add_argument("--dataset", default="mini:test", help="latency: the dataset whose first object is timed")
+    p.add_argument("--repeats", type=positive_int, default=20, help="latency: timed calls per method (default 20)")
+    p.add_argument("--points", type=positive_int, default=4096,
+                   help="latency: the observation's points (default 4096 as in bench run; 1024, the CPU networks' "
+                        "input, times the networks without the farthest-point reduction)")
     p.add_argument("--root", default="../shared/dexgraspnet_sample",
                    help="judge: a DexGraspNet-layout dataset spec (default ../shared/dexgraspnet_sample)")
     p.add_argument("--n", type=positive_int, default=10, help="judge: grasps per object (default 10)")
@@ -442,6 +452,8 @@ def _run_perf(args: argparse.Namespace) -> int:
     from dgtr.synthesis.step_profile import profile_synthesis
 
     torch.set_num_threads(1)
+    if args.what == "latency":
+        return _run_latency(args)
     if args.what == "steps":
         return _run_steps_study(args)
     if args.what == "judge":
@@ -471,6 +483,20 @@ def _run_perf(args: argparse.Namespace) -> int:
         raise UsageError("--baseline compares end-to-end throughput: give --throughput SOURCES too")
     if sources:
         _print_throughput(sources, args)
+    return 0
+
+
+def _run_latency(args: argparse.Namespace) -> int:
+    from baselines.registry import parse_method_specs
+    from bench.latency import method_latency
+
+    rows = method_latency(args.dataset, parse_method_specs(args.methods, args.method_args), repeats=args.repeats,
+                          points=args.points)
+    print(f"predict() at batch 1 on {rows[0]['object']} ({args.dataset}, {args.points} points), one CPU thread, "
+          f"{args.repeats} calls each:")
+    print("method | grasps | median ms | p10 ms | p90 ms")
+    for r in rows:
+        print(f"{r['label']} | {r['n_grasps']} | {r['median_ms']:.1f} | {r['p10_ms']:.1f} | {r['p90_ms']:.1f}")
     return 0
 
 

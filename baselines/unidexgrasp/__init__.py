@@ -15,8 +15,9 @@ measure. Training: the ground-truth rotation among ``negatives`` fresh uniform r
 cross-entropy on its being the ground truth (IPDF's loss). Sampling: a grid rotation
 drawn from the softmax.
 
-**GraspGlow** (:class:`GraspGlow`): a conditional neural spline flow (``zuko.flows.NSF``)
-over ``y = [R^T t / 0.22, joints on [-1, 1]]`` (25-D) with the object code of the
+**GraspGlow** (:class:`GraspGlow`): a conditional flow of spline coupling layers
+(``zuko.flows.NSF`` with two passes: Glow's coupling structure, rational-quadratic
+splines in place of affine couplings) over ``y = [R^T t / 0.22, joints on [-1, 1]]`` (25-D) with the object code of the
 canonicalised cloud ``R^T p`` as context; trained by maximum likelihood.
 
 **Sampling modes** (option ``passes``, the paper's multi-pass table): ``passes`` times,
@@ -102,15 +103,22 @@ class IPDF(nn.Module):
 
 
 class GraspGlow(nn.Module):
-    """A conditional spline flow over the 25-D canonical ``y``; ``dist(context (B, W))``."""
+    """A conditional spline flow over the canonical ``y`` (``features`` = 25: translation
+    and joints); ``dist(context (B, W))`` is a ``torch.distributions.Distribution`` over
+    ``y`` (``log_prob``, ``sample``); ``transform(context)`` the bijection ``y -> z``."""
 
-    dim = 25
-
-    def __init__(self, width: int, transforms: int = 4, hidden: int = 256):
+    def __init__(self, width: int, transforms: int = 4, hidden: int = 256, features: int = 25):
         super().__init__()
         import zuko
 
-        self.flow = zuko.flows.NSF(self.dim, width, transforms=transforms, hidden_features=[hidden, hidden])
+        self.dim = features
+        # passes=2: spline *coupling* layers (Glow's structure: one network pass each way), not the
+        # fully autoregressive flow, whose inverse (sampling) takes one pass per feature
+        self.flow = zuko.flows.NSF(features, width, transforms=transforms, hidden_features=[hidden, hidden],
+                                   passes=2)
+
+    def transform(self, context: torch.Tensor):
+        return self.flow.transform(context)
 
     def dist(self, context: torch.Tensor):
         return self.flow(context)
