@@ -38,6 +38,7 @@ from typing import Any, Callable
 import torch
 
 from baselines.checkpoint import load_checkpoint, save_checkpoint
+from dgtr.model.train import load_optimiser_tensors, optimiser_tensors, write_csv
 from dgtr.errors import DataError, UsageError
 
 __all__ = ["BaselineTrainSettings", "MethodConfig", "Recipe", "BaselineTrainer", "sample_batch"]
@@ -82,20 +83,20 @@ class MethodConfig:
 
     @staticmethod
     def from_dict(recipe: "Recipe", d: dict, *, where: str = "config") -> "MethodConfig":
-        from dgtr.model.config import _build
+        from dgtr.model.config import build_section
 
         extra = set(d) - set(_SECTIONS)
         if extra:
             raise UsageError(f"{where}: unknown section(s) {sorted(extra)}; expected {', '.join(_SECTIONS)}")
-        model = _build(recipe.ModelConfig, d.get("model", {}), f"{where}: [model]")
+        model = build_section(recipe.ModelConfig, d.get("model", {}), f"{where}: [model]")
         from baselines.common import ENCODERS
 
         if getattr(model, "encoder", "cpu") not in ENCODERS:
             raise UsageError(f"{where}: [model] encoder = {model.encoder!r}; expected one of {', '.join(ENCODERS)}")
         return MethodConfig(model=model,
-                            train=_build(BaselineTrainSettings, {**recipe.train_defaults, **d.get("train", {})},
+                            train=build_section(BaselineTrainSettings, {**recipe.train_defaults, **d.get("train", {})},
                                          f"{where}: [train]"),
-                            loss=_build(recipe.LossConfig, d.get("loss", {}), f"{where}: [loss]"))
+                            loss=build_section(recipe.LossConfig, d.get("loss", {}), f"{where}: [loss]"))
 
     @staticmethod
     def from_toml(recipe: "Recipe", path: str | Path) -> "MethodConfig":
@@ -108,19 +109,9 @@ class MethodConfig:
 
     def override(self, recipe: "Recipe", items) -> "MethodConfig":
         """``["train.steps=10", "loss.kl=0.1"]`` -> a copy with those values."""
-        d = self.to_dict()
-        for item in items:
-            key, eq, text = item.partition("=")
-            section, dot, name = key.partition(".")
-            if not eq or not dot or section not in _SECTIONS:
-                raise UsageError(f"--set {item!r}: expected SECTION.KEY=VALUE with SECTION one of {', '.join(_SECTIONS)}")
-            if name not in d[section]:
-                raise UsageError(f"--set {item!r}: [{section}] has no {name!r}; it has {', '.join(d[section])}")
-            try:
-                d[section][name] = tomllib.loads(f"v = {text}")["v"]
-            except tomllib.TOMLDecodeError:
-                d[section][name] = text
-        return MethodConfig.from_dict(recipe, d, where="--set")
+        from dgtr.model.config import apply_overrides
+
+        return MethodConfig.from_dict(recipe, apply_overrides(self.to_dict(), items), where="--set")
 
     def dump_toml(self, path: str | Path) -> None:
         from dgtr.model.config import to_toml
@@ -266,9 +257,7 @@ class BaselineTrainer:
     # ------------------------------------------------------------------ checkpoints
     def save(self, *, final: bool = False) -> Path:
         state = {f"model.{k}": v for k, v in self.model.state_dict().items()}
-        for i, st in self.opt.state_dict()["state"].items():
-            for k, v in st.items():
-                state[f"optim.{i}.{k}"] = v if torch.is_tensor(v) else torch.tensor(v)
+        state.update(optimiser_tensors(self.opt))
         name = f"step-{self.step:07d}"
         meta = dict(step=self.step, seconds=round(self.seconds, 1), split=self.split)
         path = save_checkpoint(self.out / "checkpoints" / name, method=self.recipe.name, config=self.cfg.to_dict(),
@@ -289,15 +278,7 @@ class BaselineTrainer:
             raise UsageError(f"{path}: a checkpoint of another configuration; use a new --out or the same config")
         meta = json.loads((path / "config.json").read_text())["meta"]
         self.model.load_state_dict({k[6:]: v for k, v in state.items() if k.startswith("model.")})
-        opt_state = {}
-        for k, v in state.items():
-            if k.startswith("optim."):
-                _, i, name = k.split(".", 2)
-                opt_state.setdefault(int(i), {})[name] = v
-        if opt_state:
-            sd = self.opt.state_dict()
-            sd["state"] = opt_state
-            self.opt.load_state_dict(sd)
+        load_optimiser_tensors(self.opt, state)
         self.step, self.seconds = int(meta["step"]), float(meta.get("seconds", 0.0))
 
     def run(self) -> Path:
@@ -340,7 +321,7 @@ class BaselineTrainer:
                     t0 = time.time()  # validation is not training time
                     rows.append(row)
                     acc, n_acc = {}, 0
-                    _write_csv(csv_path, rows)
+                    write_csv(csv_path, rows)
                 if self.step % t.checkpoint_every == 0 or self.step == t.steps:
                     self.save(final=self.step == t.steps)
         finally:
@@ -349,16 +330,6 @@ class BaselineTrainer:
         if not (self.out / "model" / "weights.pt").is_file():
             self.save(final=True)
         return self.out / "model"
-
-
-def _write_csv(path: Path, rows: list[dict]) -> None:
-    cols = list(dict.fromkeys(k for r in rows for k in r))
-    tmp = path.with_suffix(".tmp")
-    with tmp.open("w", newline="") as f:
-        w = csv.DictWriter(f, cols)
-        w.writeheader()
-        w.writerows(rows)
-    os.replace(tmp, path)
 
 
 def load_method_checkpoint(recipe: Recipe, path: str | Path, *, device="cpu"):

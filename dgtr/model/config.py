@@ -17,7 +17,7 @@ from typing import Any, Iterable
 
 from dgtr.errors import UsageError
 
-__all__ = ["TrainSettings", "LossWeights", "TrainConfig", "to_toml"]
+__all__ = ["TrainSettings", "LossWeights", "TrainConfig", "to_toml", "build_section", "apply_overrides"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -122,8 +122,8 @@ class TrainConfig:
             model = DGTRConfig.from_dict(d.get("model", {}))
         except (TypeError, ValueError) as e:
             raise UsageError(f"{where}: [model]: {e}") from None
-        return TrainConfig(model=model, train=_build(TrainSettings, d.get("train", {}), f"{where}: [train]"),
-                           loss=_build(LossWeights, d.get("loss", {}), f"{where}: [loss]"))
+        return TrainConfig(model=model, train=build_section(TrainSettings, d.get("train", {}), f"{where}: [train]"),
+                           loss=build_section(LossWeights, d.get("loss", {}), f"{where}: [loss]"))
 
     @staticmethod
     def from_toml(path: str | Path) -> "TrainConfig":
@@ -136,25 +136,34 @@ class TrainConfig:
 
     def override(self, items: Iterable[str]) -> "TrainConfig":
         """``["train.batch_size=8", "model.n_queries=8"]`` -> a copy with those values."""
-        d = self.to_dict()
-        for item in items:
-            key, eq, text = item.partition("=")
-            section, dot, name = key.partition(".")
-            if not eq or not dot or section not in _SECTIONS:
-                raise UsageError(f"--set {item!r}: expected SECTION.KEY=VALUE with SECTION one of {', '.join(_SECTIONS)}")
-            if name not in d[section]:
-                raise UsageError(f"--set {item!r}: [{section}] has no {name!r}; it has {', '.join(d[section])}")
-            try:
-                d[section][name] = tomllib.loads(f"v = {text}")["v"]
-            except tomllib.TOMLDecodeError:
-                d[section][name] = text  # a bare word: a string
-        return TrainConfig.from_dict(d, where="--set")
+        return TrainConfig.from_dict(apply_overrides(self.to_dict(), items), where="--set")
 
     def dump_toml(self, path: str | Path) -> None:
         Path(path).write_text(to_toml(self.to_dict()))
 
 
-def _build(cls, values: dict, where: str):
+def apply_overrides(d: dict, items: Iterable[str]) -> dict:
+    """``--set SECTION.KEY=VALUE`` items applied to a config dict of sections (in place;
+    returned). Values are TOML values, or a bare word taken as a string; an unknown
+    section or key raises :class:`UsageError` naming the known ones."""
+    for item in items:
+        key, eq, text = item.partition("=")
+        section, dot, name = key.partition(".")
+        if not eq or not dot or section not in d:
+            raise UsageError(f"--set {item!r}: expected SECTION.KEY=VALUE with SECTION one of {', '.join(d)}")
+        if name not in d[section]:
+            raise UsageError(f"--set {item!r}: [{section}] has no {name!r}; it has {', '.join(d[section])}")
+        try:
+            d[section][name] = tomllib.loads(f"v = {text}")["v"]
+        except tomllib.TOMLDecodeError:
+            d[section][name] = text  # a bare word: a string
+    return d
+
+
+def build_section(cls, values: dict, where: str):
+    """A frozen dataclass ``cls`` of scalars from a TOML section ``values``: an unknown
+    key, a wrong type or a negative number raises :class:`UsageError` (``where`` says
+    which file and section)."""
     fields = {f.name: f for f in dataclasses.fields(cls)}
     extra = set(values) - set(fields)
     if extra:

@@ -47,7 +47,8 @@ from baselines.checkpoint import load_checkpoint, save_checkpoint
 from dgtr.errors import DataError, UsageError
 from dgtr.model.config import TrainConfig
 
-__all__ = ["Trainer", "STAGES", "stage_of", "split_by_object", "rotate_batch", "METHOD_NAME"]
+__all__ = ["Trainer", "STAGES", "stage_of", "split_by_object", "rotate_batch", "METHOD_NAME", "write_csv",
+           "optimiser_tensors", "load_optimiser_tensors"]
 
 STAGES = ("dmt", "smw", "smpt")
 METHOD_NAME = "dgtr"
@@ -280,9 +281,7 @@ class Trainer:
     def state_tensors(self, *, optimiser: bool = True) -> dict[str, torch.Tensor]:
         out = {f"model.{k}": v for k, v in self.model.state_dict().items()}
         if optimiser:
-            for i, st in self.opt.state_dict()["state"].items():
-                for k, v in st.items():
-                    out[f"optim.{i}.{k}"] = v if torch.is_tensor(v) else torch.tensor(v)
+            out.update(optimiser_tensors(self.opt))
             for i, (p, q) in self.matching.items():
                 out[f"matching.{i}.query"], out[f"matching.{i}.target"] = p, q
         return out
@@ -312,15 +311,7 @@ class Trainer:
             raise UsageError(f"{path}: a checkpoint of another configuration; use a new --out or the same config")
         meta = json.loads((Path(path) / "config.json").read_text())["meta"]
         self.model.load_state_dict({k[6:]: v for k, v in state.items() if k.startswith("model.")})
-        opt_state = {}
-        for k, v in state.items():
-            if k.startswith("optim."):
-                _, i, name = k.split(".", 2)
-                opt_state.setdefault(int(i), {})[name] = v
-        if opt_state:
-            sd = self.opt.state_dict()
-            sd["state"] = opt_state
-            self.opt.load_state_dict(sd)
+        load_optimiser_tensors(self.opt, state)
         self.matching = {}
         for k, v in state.items():
             if k.startswith("matching.") and k.endswith(".query"):
@@ -382,7 +373,7 @@ class Trainer:
                     rows.append(row)
                     acc, n_acc = {}, 0
                     if self.rank == 0:
-                        _write_csv(csv_path, rows)
+                        write_csv(csv_path, rows)
                         if board is not None:
                             for k, v in row.items():
                                 if isinstance(v, float) and k != "epoch":
@@ -398,6 +389,26 @@ class Trainer:
         if not (self.out / "model" / "weights.pt").is_file():
             self.save(final=True)
         return self.out / "model"
+
+
+def optimiser_tensors(opt: torch.optim.Optimizer) -> dict[str, torch.Tensor]:
+    """An optimiser's per-parameter state as flat ``optim.<i>.<name>`` tensors (a checkpoint
+    of :mod:`baselines.checkpoint`'s format holds tensors only)."""
+    return {f"optim.{i}.{k}": v if torch.is_tensor(v) else torch.tensor(v)
+            for i, st in opt.state_dict()["state"].items() for k, v in st.items()}
+
+
+def load_optimiser_tensors(opt: torch.optim.Optimizer, state: dict[str, torch.Tensor]) -> None:
+    """Inverse of :func:`optimiser_tensors` (the ``optim.`` keys of ``state``; none: no-op)."""
+    opt_state: dict[int, dict] = {}
+    for k, v in state.items():
+        if k.startswith("optim."):
+            _, i, name = k.split(".", 2)
+            opt_state.setdefault(int(i), {})[name] = v
+    if opt_state:
+        sd = opt.state_dict()
+        sd["state"] = opt_state
+        opt.load_state_dict(sd)
 
 
 def _tensorboard(path: Path):
@@ -427,7 +438,8 @@ def _barrier() -> None:
         torch.distributed.barrier()
 
 
-def _write_csv(path: Path, rows: list[dict]) -> None:
+def write_csv(path: Path, rows: list[dict]) -> None:
+    """``rows`` (dicts; columns in order of first appearance) to ``path``, atomically."""
     cols = list(dict.fromkeys(k for r in rows for k in r))
     tmp = path.with_suffix(".tmp")
     with tmp.open("w", newline="") as f:
