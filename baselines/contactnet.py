@@ -72,9 +72,10 @@ class ContactNetLoss:
 
 
 class ContactNet(nn.Module):
-    """``forward(points (B, P, 3), hand_points (B, H, 3), code=None) -> logits (B, P)``;
-    ``code``: the object's global code from :meth:`encode` (computed when ``None``; the
-    test-time loop computes it once)."""
+    """``forward(points (B, P, 3), hand_points (B, H, 3), code=None, offsets=None) -> logits
+    (B, P)``; ``code``: the object's global code from :meth:`encode` (computed when
+    ``None``; the test-time loop computes it once); ``offsets``: :func:`nearest_offsets` of
+    the two when the caller has them."""
 
     def __init__(self, config: ContactNetConfig = ContactNetConfig()):
         super().__init__()
@@ -87,16 +88,21 @@ class ContactNet(nn.Module):
     def encode(self, points: torch.Tensor) -> torch.Tensor:
         return self.encoder(points)[2]
 
-    def forward(self, points: torch.Tensor, hand_points: torch.Tensor, code: torch.Tensor | None = None):
+    def forward(self, points: torch.Tensor, hand_points: torch.Tensor, code: torch.Tensor | None = None,
+                offsets: torch.Tensor | None = None):
         if code is None:
             code = self.encode(points)
-        off = nearest_offsets(points, hand_points)
+        off = nearest_offsets(points, hand_points) if offsets is None else offsets
         local = self.point_net(torch.cat([points, off, off.norm(dim=-1, keepdim=True)], dim=-1))  # (B, P, 64)
         centre = points.mean(1, keepdim=True)
         hand = self.hand_net(hand_points - centre).max(dim=1).values  # (B, hand_width)
-        P = points.shape[1]
-        x = torch.cat([local, code[:, None].expand(-1, P, -1), hand[:, None].expand(-1, P, -1)], dim=-1)
-        return self.head(x).squeeze(-1)
+        # the head's first layer on [local, code, hand], with the per-grasp part computed once per
+        # grasp instead of once per point (the same function as the concatenation, 3x cheaper)
+        first, W = self.head[0], self.head[0].weight
+        w = self.config.width
+        per_grasp = code @ W[:, 64:64 + w].T + hand @ W[:, 64 + w:].T + first.bias  # (B, hidden)
+        h = local @ W[:, :64].T + per_grasp[:, None]
+        return self.head[1:](h).squeeze(-1)
 
 
 def perturb(t: torch.Tensor, R: torch.Tensor, q: torch.Tensor, loss: ContactNetLoss, g: torch.Generator):
@@ -152,10 +158,11 @@ class ContactTTAConfig:
 
 @torch.enable_grad()
 def contact_tta(net: ContactNet, hand, grasps: GraspBatch, points: torch.Tensor,
-                config: ContactTTAConfig = ContactTTAConfig()) -> GraspBatch:
+                config: ContactTTAConfig = ContactTTAConfig(), code: torch.Tensor | None = None) -> GraspBatch:
     """Refine ``grasps`` (``G``) on their objects' clouds ``points (G, P, 3)`` (see the
-    module doc). ``P`` must be at least the encoder's points; the first ``n_points`` of a
-    farthest-point order are what ContactNet sees. Returns ``G`` valid grasps."""
+    module doc; ``P``: ContactNet's encoder's input size). ``code (G, W)``: the clouds'
+    ContactNet codes when the caller has them (an object's grasps share one). Returns
+    ``G`` valid grasps."""
     from baselines.common import GraspCodec
     from dgtr.hand.penetration import penetration_energy
 
@@ -165,8 +172,9 @@ def contact_tta(net: ContactNet, hand, grasps: GraspBatch, points: torch.Tensor,
     x = GraspCodec.encode(grasps.translation.to(dev, dtype), grasps.rotation.to(dev, dtype),
                           grasps.joints.to(dev, dtype)).detach().requires_grad_(True)
     pts = points.to(dtype)
-    with torch.no_grad():
-        code = net.encode(pts)
+    if code is None:
+        with torch.no_grad():
+            code = net.encode(pts)
     opt = torch.optim.Adam([x], lr=config.lr)
     scale = grasps.scale.to(dev, dtype)
     for _ in range(config.steps):
@@ -174,9 +182,10 @@ def contact_tta(net: ContactNet, hand, grasps: GraspBatch, points: torch.Tensor,
         g = GraspBatch(t, R, q, scale)
         T = hand.link_poses(g)
         S = hand.surface_points(T)  # (G, H, 3)
+        off = nearest_offsets(pts, S)  # one nearest-neighbour search for both maps
         with torch.no_grad():
-            target = torch.sigmoid(net(pts, S.detach(), code))
-        geo = contact_map(nearest_offsets(pts, S).norm(dim=-1))
+            target = torch.sigmoid(net(pts, S.detach(), code, offsets=off.detach()))
+        geo = contact_map(off.norm(dim=-1))
         loss = (config.w_contact * (geo - target).square().sum(-1)
                 + config.w_penetration * penetration_energy(hand, T, pts, exponent=1)
                 + config.w_self_penetration * hand.self_penetration_energy(T)

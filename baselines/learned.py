@@ -78,7 +78,3 @@ class LearnedBaseline(GraspMethod):
                 out[i] = grasps.to(device="cpu", dtype=torch.float32)
         return out
 
-
-def tta_points(observation: Observation, device) -> torch.Tensor:
-    """The observation's full cloud as float32 on ``device`` (test-time adaptation)."""
-    return observation.points.to(device, torch.float32)

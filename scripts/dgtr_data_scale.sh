@@ -7,9 +7,11 @@
 #
 #   bash scripts/dgtr_data_scale.sh [train|test|all] RUNS OUT      (defaults: all runs results)
 #
-# train: both trainings side by side, one thread each (about 1.6 h on this 2-core CPU;
-# resumable: rerun to continue); test: for each run, the raw network and + AB-TTA (the
-# default dgtr row) on mini:test, into OUT/dgtr_scale_<n>/.
+# train: both trainings side by side, one thread each (about 1.6 h each on this 2-core CPU
+# when alone; the full one took 2.3 h beside the baselines' trainings; resumable: rerun to
+# continue); test: for each run that finished, the raw network, + AB-TTA (the default dgtr
+# row) and DGTR* (top 4) on mini:test, into OUT/dgtr_scale_<n>/ (CHECKPOINT=PATH scores
+# that checkpoint instead of RUNS/<run>/model, e.g. the shipped float16 copy).
 set -euo pipefail
 WHAT=${1:-all}
 RUNS=${2:-runs}
@@ -30,9 +32,10 @@ fi
 
 if [ "$WHAT" = test ] || [ "$WHAT" = all ]; then
   for run in dgtr_full150 dgtr_full; do
-    M="$RUNS/$run/model"
-    bench run --dataset mini:test --workers 2 --out "$OUT/dgtr_scale_${run#dgtr_}" \
-      --methods raw=dgtr,dgtr --method-arg raw.checkpoint="$M" --method-arg raw.tta=False \
-      --method-arg dgtr.checkpoint="$M"
+    [ -f "$RUNS/$run/model/weights.pt" ] || { echo "no $RUNS/$run/model: skipped"; continue; }
+    M=${CHECKPOINT:-$RUNS/$run/model}  # CHECKPOINT: e.g. the shipped float16 copy of the run
+    bench run --dataset mini:test --workers "${WORKERS:-2}" --out "$OUT/dgtr_scale_${run#dgtr_}" \
+      --methods raw=dgtr,dgtr,dgtr_star=dgtr --method-arg raw.checkpoint="$M" --method-arg raw.tta=False \
+      --method-arg dgtr.checkpoint="$M" --method-arg dgtr_star.checkpoint="$M" --method-arg dgtr_star.top_k=4
   done
 fi

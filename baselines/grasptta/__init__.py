@@ -31,7 +31,7 @@ import torch
 from torch import nn
 
 from baselines.common import GraspCodec, ObjectEncoder, hand_losses, mlp
-from baselines.learned import LearnedBaseline, tta_points
+from baselines.learned import LearnedBaseline
 from baselines.training import MethodConfig, Recipe
 from dgtr.grasp import GraspBatch
 
@@ -141,7 +141,10 @@ def refine(contactnet, hand, batches: list[GraspBatch], clouds: torch.Tensor, st
     from baselines.contactnet import ContactTTAConfig, contact_tta
 
     sizes = [len(b) for b in batches]
-    owner = torch.cat([torch.full((n,), i, dtype=torch.long) for i, n in enumerate(sizes)])
-    done = contact_tta(contactnet, hand, GraspBatch.cat(batches), clouds[owner.to(clouds.device)],
-                       ContactTTAConfig(steps=steps))
+    owner = torch.cat([torch.full((n,), i, dtype=torch.long) for i, n in enumerate(sizes)]).to(clouds.device)
+    with torch.no_grad():
+        code = contactnet.encode(clouds)  # one per object
+    done = contact_tta(contactnet, hand, GraspBatch.cat(batches), clouds[owner], ContactTTAConfig(steps=steps),
+                       code=code[owner])
+    owner = owner.cpu()
     return [done[owner == i] for i in range(len(batches))]
