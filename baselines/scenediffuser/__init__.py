@@ -104,7 +104,7 @@ class SceneDiffuserModel(nn.Module):
 class SceneDiffuserRecipe(Recipe):
     name = "scenediffuser"
     ModelConfig, LossConfig = SceneDiffuserConfig, SceneDiffuserLoss
-    train_defaults = dict(steps=800, batch_size=8, grasps_per_object=8)
+    train_defaults = dict(steps=600, batch_size=8, grasps_per_object=8)
 
     def build(self, model_config) -> SceneDiffuserModel:
         return SceneDiffuserModel(model_config)
