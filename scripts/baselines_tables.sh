@@ -9,7 +9,7 @@
 # baselines -> OUT/baselines_mini_test/: DDG, GraspTTA, UniDexGrasp (1 pass, + ContactNet
 #   TTA: the Table 1 row), SceneDiffuser plain and physics-guided, and the multi-pass rows:
 #   UniDexGrasp 1x16, 4x4, 16x1 without test-time adaptation (DGTR's raw row is its 1x16).
-# latency -> OUT/baselines_mini_test/latency.txt: predict() at batch 1, one CPU thread,
+# latency -> OUT/baselines_latency.txt: predict() at batch 1, one CPU thread,
 #   median of 20, a 1,024-point cloud (the networks' input: no farthest-point reduction
 #   is timed), DGTR raw and UniDexGrasp 1x16, 4x4, 16x1, side by side in one process.
 set -euo pipefail
@@ -28,9 +28,8 @@ if [ "$WHAT" = baselines ] || [ "$WHAT" = all ]; then
     --method-arg scenediffuser_guided.guidance=1.0 "${UNI[@]}"
 fi
 if [ "$WHAT" = latency ] || [ "$WHAT" = all ]; then
-  mkdir -p "$OUT/baselines_mini_test"
   bench perf latency --dataset mini:test --repeats 20 --points 1024 \
     --methods dgtr_1x16=dgtr,unidexgrasp_1x16=unidexgrasp,unidexgrasp_4x4=unidexgrasp,unidexgrasp_16x1=unidexgrasp \
     --method-arg dgtr_1x16.tta=False --method-arg dgtr_1x16.checkpoint="$DGTR" "${UNI[@]}" \
-    | tee "$OUT/baselines_mini_test/latency.txt"
+    | tee "$OUT/baselines_latency.txt"
 fi
