@@ -419,8 +419,11 @@ def _run_build_full(args: argparse.Namespace) -> int:
 
 
 def _add_perf(p: argparse.ArgumentParser) -> None:
-    p.add_argument("what", choices=["synth", "steps", "judge", "latency"],
-                   help="synth: where grasp-synthesis time goes; steps: validated yield and throughput "
+    p.add_argument("what", nargs="?", default="all", choices=["all", "synth", "steps", "judge", "latency"],
+                   help="all (the default): the suite's figures in one run, as ratios (bench/perf.py: the judge's "
+                        "CPU time by stage, judge vs bare mj_step, end-to-end CPU-s per grasp of bench run --methods "
+                        "gt with 1 and 2 workers, DGTR vs the 16-pass UniDexGrasp at batch 1; a few minutes); "
+                        "synth: where grasp-synthesis time goes; steps: validated yield and throughput "
                         "against the optimiser's step count (--steps, --objects); judge: hold-test time per "
                         "grasp, bare mj_step cost and 1- vs 2-worker throughput on --root; latency: each of "
                         "--methods' predict time at batch 1 (one observation of --dataset), median of --repeats")
@@ -435,7 +438,9 @@ def _add_perf(p: argparse.ArgumentParser) -> None:
                         "input, times the networks without the farthest-point reduction)")
     p.add_argument("--root", default="../shared/dexgraspnet_sample",
                    help="judge: a DexGraspNet-layout dataset spec (default ../shared/dexgraspnet_sample)")
-    p.add_argument("--n", type=positive_int, default=10, help="judge: grasps per object (default 10)")
+    p.add_argument("--n", type=positive_int, default=None,
+                   help="judge: grasps per object (default 10); all: grasps per object for the stage breakdown "
+                        "and per (object, scale) for the end-to-end run (default 40)")
     p.add_argument("--steps", default="300,600,1200", help="steps: comma-separated step counts")
     p.add_argument("--objects", default="procedural:box:7,procedural:mug:7,procedural:torus:7",
                    help="steps: comma-separated mesh sources")
@@ -452,7 +457,7 @@ def _add_perf(p: argparse.ArgumentParser) -> None:
                         "--hands hands, mini settings, synthesis + judge, on the CPU) are measured after the step "
                         "profile, about a minute each; '' skips it")
     p.add_argument("--baseline", default=None, metavar="REV",
-                   help="synth, judge: also measure git revision REV (a temporary worktree), "
+                   help="all, synth, judge: also measure git revision REV (a temporary worktree), "
                         "alternating with this tree object by object, and print the ratio")
 
 
@@ -464,6 +469,8 @@ def _run_perf(args: argparse.Namespace) -> int:
     from dgtr.synthesis.step_profile import profile_synthesis
 
     torch.set_num_threads(1)
+    if args.what == "all":
+        return _run_perf_all(args)
     if args.what == "latency":
         return _run_latency(args)
     if args.what == "steps":
@@ -562,28 +569,83 @@ def _run_steps_study(args: argparse.Namespace) -> int:
 
 
 def _run_judge_timing(args: argparse.Namespace) -> int:
-    import numpy as np
-
     from dgtr.data.specs import open_dataset
-    from sim_eval.physics.timing import STAGES, judge_breakdown, judge_timing
+    from sim_eval.physics.timing import judge_breakdown, judge_timing
 
-    rows = judge_breakdown(args.root, n=args.n, baseline=args.baseline)
+    n = args.n or 10
+    _print_breakdown(judge_breakdown(args.root, n=n, baseline=args.baseline), n, args.root)
+    r = judge_timing(open_dataset(args.root), n=n)
+    _print_bare_step(r)
+    for workers, gps in r["grasps_per_s"].items():
+        print(f"throughput, {workers} worker(s): {gps:.2f} grasps/s")
+    return 0
+
+
+def _print_breakdown(rows: dict, n: int, root) -> None:
+    from sim_eval.physics.timing import STAGES
+
     names = list(rows)
-    print(f"CPU-seconds per grasp by stage, one thread, {args.n} grasps per object of {args.root}:")
+    print(f"CPU-seconds per grasp by stage, one thread, {n} grasps per object of {root}:")
     print("stage | " + " | ".join(names) + (f" | ratio {names[1]} / current" if len(names) > 1 else ""))
     for k in (*STAGES, "total"):
-        vals = [rows[n][k] for n in names]
+        vals = [rows[name][k] for name in names]
         ratio = f" | {vals[1] / vals[0]:.2f}x" if len(vals) > 1 and vals[0] > 0 else ""
         print(f"{k} | " + " | ".join(f"{v:.4f}" for v in vals) + ratio)
-    print("held in all six: " + ", ".join(f"{n} {rows[n]['held_all']} of {rows[n]['n']}" for n in names))
+    print("held in all six: " + ", ".join(f"{name} {rows[name]['held_all']} of {rows[name]['n']}" for name in names))
 
-    r = judge_timing(open_dataset(args.root), n=args.n)
+
+def _print_bare_step(r: dict) -> float:
+    import numpy as np
+
     us = np.asarray(r["mj_step_us"])
-    print(f"per grasp, one core, simulation only: {r['sim_s_per_grasp']:.3f} s ({r['n_simulated']} grasps)")
-    print(f"bare mj_step: {us.mean():.0f} us (per object {np.round(us).astype(int).tolist()}) "
-          f"x {r['full_grasp_steps']} steps = {us.mean() * r['full_grasp_steps'] / 1e6:.3f} s per full-length grasp")
-    for workers, gps in r["grasps_per_s"].items():
-        print(f"throughput, {workers} worker(s) (incl. torch prep in the parent): {gps:.2f} grasps/s")
+    full = us.mean() * r["full_grasp_steps"] / 1e6
+    print(f"simulation only, one core: {r['sim_s_per_grasp']:.3f} s per grasp ({r['n_simulated']} grasps); bare "
+          f"mj_step {us.mean():.0f} us x {r['full_grasp_steps']} steps = {full:.3f} s per full-length grasp: "
+          f"the judge's simulation costs {r['sim_s_per_grasp'] / full:.2f}x a bare full-length one")
+    return full
+
+
+def _run_perf_all(args: argparse.Namespace) -> int:
+    from baselines.registry import parse_method_specs
+    from bench.latency import method_latency
+    from bench.perf import end_to_end
+    from dgtr.data.specs import absolute_spec, open_dataset
+    from sim_eval.physics.timing import judge_breakdown, judge_timing
+
+    n, root = args.n or 40, absolute_spec(args.root)
+    say = lambda line: print(line, flush=True)  # noqa: E731
+    say(f"bench perf: {root}, {n} grasps per object; CPU-seconds on one thread unless said otherwise")
+    say("")
+    rows = judge_breakdown(root, n=n, baseline=args.baseline)
+    _print_breakdown(rows, n, args.root)
+    cur = rows["current"]
+    say(f"metrics per grasp (Q1 + diversity): {cur['q1'] + cur['diversity']:.4f} CPU-s, "
+        f"{(cur['q1'] + cur['diversity']) / cur['total']:.0%} of the judge")
+    say("")
+    full = _print_bare_step(judge_timing(open_dataset(root), n=n, throughput=False))
+    say(f"judge end to end per grasp (all stages) vs a bare full-length simulation: {cur['total'] / full:.2f}x")
+    say("")
+    e2e = end_to_end(root, n=n, baseline=args.baseline)
+    say(f"end to end, bench run --methods gt --grasps-per-object {n} on {args.root} (driver + workers, metrics "
+        "included):")
+    say("tree | workers | grasps | wall s | CPU-s per grasp | grasps per s")
+    for name, by_w in e2e.items():
+        for w, r in by_w.items():
+            say(f"{name} | {w} | {r['n']} | {r['wall']:.1f} | {r['cpu'] / r['n']:.4f} | {r['n'] / r['wall']:.2f}")
+    for name, by_w in e2e.items():
+        if 1 in by_w and 2 in by_w:
+            say(f"{name}: 2 workers give {by_w[1]['wall'] / by_w[2]['wall']:.2f}x the throughput of 1")
+    if args.baseline:
+        c, b = e2e["current"][1], e2e[args.baseline][1]
+        say(f"CPU-s per grasp, {args.baseline} / current: {(b['cpu'] / b['n']) / (c['cpu'] / c['n']):.2f}x")
+    say("")
+    specs = parse_method_specs("dgtr,unidexgrasp16=unidexgrasp",
+                               ["dgtr.tta=False", "unidexgrasp16.passes=16", "unidexgrasp16.tta=False"])
+    lat = {r["label"]: r for r in method_latency("mini:test", specs, repeats=5, warmup=1)}
+    d, u = lat["dgtr"], lat["unidexgrasp16"]
+    say(f"inference at batch 1 ({d['object']} of mini:test, 4,096 points, median of 5): DGTR one pass "
+        f"{d['median_ms']:.0f} ms for {d['n_grasps']} grasps, UniDexGrasp 16 passes {u['median_ms']:.0f} ms for "
+        f"{u['n_grasps']}: DGTR {u['median_ms'] / d['median_ms']:.1f}x faster (both without test-time adaptation)")
     return 0
 
 

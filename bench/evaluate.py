@@ -3,8 +3,8 @@
 - :func:`observations`: the harness's one observation per (object, scale) -- the same
   farthest-point cloud for every method (:class:`~baselines.method.Observation`).
 - :func:`evaluate_object`: the judge and the metrics for one object's grasps: the
-  six-direction test (whose start penetration *is* Pen), Q1, and the object's
-  diversity.
+  six-direction test (whose start penetration *is* Pen) and Q1, both in the pool's
+  workers, and the object's diversity (:func:`object_metrics`).
 
 A grasp that :meth:`GraspBatch.valid_mask` rejects (non-finite, not a rotation, scale
 outside ``[MIN_SCALE, MAX_SCALE]``) fails everywhere: not held, Q1 = 0, Pen and hand depth
@@ -19,9 +19,8 @@ from baselines.method import Observation
 from dgtr.grasp import GraspBatch, group_by_scale, valid_scale_mask
 from sim_eval.metrics.diversity import diversity_metrics
 from sim_eval.metrics.penetration import pen_cm
-from sim_eval.metrics.q1 import q1
 
-__all__ = ["observations", "evaluate_object", "OBSERVATION_POINTS"]
+__all__ = ["observations", "evaluate_object", "object_metrics", "OBSERVATION_POINTS"]
 
 OBSERVATION_POINTS = 4096
 
@@ -38,13 +37,24 @@ def observations(code: str, obj, scales, *, n_points: int = OBSERVATION_POINTS, 
     return [Observation(code=code, scale=s, points=pts * s, normals=normals) for s in group_by_scale(scales)]
 
 
-def evaluate_object(obj, grasps: GraspBatch, *, pool, protocol, hand) -> dict[str, np.ndarray | dict | float]:
+def evaluate_object(obj, grasps: GraspBatch, *, pool, protocol) -> dict[str, np.ndarray | dict | float]:
     """Per-grasp metrics of one object's ``B`` grasps, and its diversity.
 
     Args:
         obj: :class:`~dgtr.objects.model.ObjectModel`. grasps: ``B`` grasps (any values).
-        pool: a :class:`~sim_eval.physics.pool.HoldTestPool`. protocol: a Protocol.
-        hand: the :class:`HandModel` Q1's contacts are found with.
+        pool: a :class:`~sim_eval.physics.pool.HoldTestPool` (its workers run the hold
+            test and Q1). protocol: a Protocol.
+
+    Returns:
+        :func:`object_metrics` of the pool's result.
+    """
+    return object_metrics(grasps, pool.run(obj, grasps, protocol=protocol, q1=True))
+
+
+def object_metrics(grasps: GraspBatch, hold) -> dict[str, np.ndarray | dict | float]:
+    """The metrics of ``grasps (B)`` from their judged ``hold``
+    (:class:`~sim_eval.physics.hold.HoldResult` with ``q1``, from
+    ``pool.run(..., q1=True)`` or ``pool.collect``).
 
     Returns:
         ``q1 (B,)``, ``pen_cm (B,)``, ``hand_depth_cm (B,)`` (both NaN where invalid),
@@ -52,15 +62,11 @@ def evaluate_object(obj, grasps: GraspBatch, *, pool, protocol, hand) -> dict[st
         ``displacement (B, 6)``, ``rotation_deg (B, 6)``, ``reason (B,)``, ``seconds``,
         and ``diversity`` (:func:`diversity_metrics` of the valid grasps).
     """
-    B = len(grasps)
-    hold = pool.run(obj, grasps, protocol=protocol)
+    if hold.q1 is None:
+        raise ValueError("hold: no Q1 in this result (judge it with q1=True)")
     ok = grasps.valid_mask().cpu().numpy()
     pen = pen_cm(hold.penetration_m)  # the gate's number: one kernel, one point set
     hand_depth = pen_cm(hold.hand_depth_m)  # the other side (a buried hand)
-    q = np.zeros(B)
-    if ok.any():
-        idx = torch.as_tensor(np.flatnonzero(ok))
-        q[ok] = q1(hand, obj, grasps[idx], penetration_m=hold.penetration_m[ok])
-    return dict(q1=q, pen_cm=pen, hand_depth_cm=hand_depth, held=hold.held, displacement=hold.displacement,
+    return dict(q1=hold.q1, pen_cm=pen, hand_depth_cm=hand_depth, held=hold.held, displacement=hold.displacement,
                 rotation_deg=hold.rotation_deg, reason=hold.grasp_reason, seconds=hold.seconds,
                 diversity=diversity_metrics(grasps[torch.as_tensor(np.flatnonzero(ok))]))

@@ -64,7 +64,7 @@ def draw(panels: list[dict], path: Path, *, title: str) -> None:
 def main(argv: list[str] | None = None) -> int:
     from baselines.registry import build_method, parse_method_specs
     from bench.cli import parse_objects, parse_overrides
-    from bench.evaluate import evaluate_object, observations
+    from bench.evaluate import observations
     from dgtr.data.specs import open_dataset
     from dgtr.errors import BenchError
     from dgtr.grasp import GraspBatch
@@ -100,11 +100,11 @@ def main(argv: list[str] | None = None) -> int:
                 if not isinstance(grasps, GraspBatch) or len(grasps) == 0:
                     print(f"{code}: no grasps", file=sys.stderr)
                     continue
-                r = evaluate_object(obj, grasps, pool=pool, protocol=proto, hand=hand)
+                r = pool.run(obj, grasps, protocol=proto)
                 with torch.no_grad():
                     pts = hand.surface_points(hand.link_poses(grasps.to(dtype=hand.dtype)))
                 panels.append(dict(code=code, cloud=obs[0].points.numpy(), hands=pts.numpy(),
-                                   outcome=outcome(np.asarray(r["held"], bool))))
+                                   outcome=outcome(np.asarray(r.held, bool))))
                 print(f"{code}: {len(grasps)} grasps, held in all six directions: "
                       f"{int((panels[-1]['outcome'] == 'all').sum())}", file=sys.stderr)
         if not panels:

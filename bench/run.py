@@ -24,8 +24,10 @@ only when every object is done.
 The loop: objects go in batches of ``batch_objects``; for each batch the harness
 prepares one observation per (object, scale) (:func:`bench.evaluate.observations`),
 asks each method for all of the batch's grasps in one :meth:`GraspMethod.predict`
-call, keeps at most ``grasps_per_object`` per observation, and judges each object
-(:func:`bench.evaluate.evaluate_object`).
+call, keeps at most ``grasps_per_object`` per observation, queues every object of the
+batch in the pool at once (its workers run the hold test and Q1, objects in parallel),
+and commits the objects in order as their results come back
+(:func:`bench.evaluate.object_metrics`).
 
 **Inference time** (``t_inf_ms``): for each of the first ``timing_objects`` objects, after
 the batch's call, the method is called once more on that object's observations alone
@@ -33,7 +35,7 @@ the batch's call, the method is called once more on that object's observations a
 reused; the output is discarded) and the wall time goes into the object's row;
 ``summary.csv`` reports the median over the timed objects. The extra call keeps the
 scored grasps independent of the timing (a method's output may depend on its batch);
-the simulation pool is idle while it runs.
+the simulation pool is idle while it runs (timings come before the batch is queued).
 """
 from __future__ import annotations
 
@@ -48,7 +50,7 @@ import torch
 from baselines.method import GraspMethod, MethodError
 from baselines.predictions import save_prediction
 from baselines.registry import MethodSpec, build_method
-from bench.evaluate import OBSERVATION_POINTS, evaluate_object, observations
+from bench.evaluate import OBSERVATION_POINTS, object_metrics, observations
 from bench.summary import summarise_run, write_summary, write_summary_md
 from bench.journal import RunFolder
 from bench.tables import GRASP_COLUMNS, OBJECT_COLUMNS, empty_object_row, grasp_rows, object_row
@@ -113,7 +115,6 @@ def run_benchmark(*, dataset: str, methods: list[MethodSpec], protocol: str = "d
     the cluster at ``address`` or a local instance of ``workers`` CPUs); the same tables
     and the same resume either way (inference stays in this process).
     """
-    from dgtr.hand.model import HandModel
     from sim_eval.physics.pool import HoldTestPool, RayHoldTestPool
     from sim_eval.physics.protocol import get_protocol
 
@@ -168,7 +169,6 @@ def run_benchmark(*, dataset: str, methods: list[MethodSpec], protocol: str = "d
                     versions=package_versions(), started=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                     resumed_with=len(folder.done))
     folder.write_manifest(manifest)
-    hand = HandModel()
     bar = None
     if progress:
         from tqdm import tqdm
@@ -202,29 +202,36 @@ def run_benchmark(*, dataset: str, methods: list[MethodSpec], protocol: str = "d
                     t0 = time.perf_counter()
                     preds = _check_output(spec.label, flat, method.predict(flat, seed=seed))
                     predict_s[spec.label] += time.perf_counter() - t0
+                    parts_of, t_inf = {}, {}
                     i = 0
                     for code in batch:
                         parts = preds[i:i + len(obs[code])]
                         i += len(obs[code])
                         if code not in todo[spec.label]:
                             continue
-                        parts = [p[:grasps_per_object] if grasps_per_object else p for p in parts]
-                        t_inf = None
+                        parts_of[code] = [p[:grasps_per_object] if grasps_per_object else p for p in parts]
                         if code in timed:  # batch 1, same seed, output discarded (module doc)
                             t0 = time.perf_counter()
                             with method.uncached():
                                 method.predict(obs[code], seed=seed)
-                            t_inf = 1000 * (time.perf_counter() - t0)
+                            t_inf[code] = 1000 * (time.perf_counter() - t0)
+                    # every object of the batch to the workers at once, then committed in order
+                    queued = {}
+                    for code, parts in parts_of.items():
                         grasps = GraspBatch.cat(parts) if parts else None
                         save_prediction(out / "predictions" / spec.label / f"{code}.npz",
                                         grasps if grasps is not None else GraspBatch.empty())
-                        if grasps is None or len(grasps) == 0:
-                            folder.commit(spec.label, code, [], empty_object_row(spec.label, code, t_inf))
+                        if grasps is not None and len(grasps):
+                            queued[code] = (grasps, pool.submit(objs[code], grasps, protocol=proto, q1=True))
+                    for code in parts_of:
+                        if code not in queued:
+                            folder.commit(spec.label, code, [], empty_object_row(spec.label, code, t_inf.get(code)))
                         else:
-                            r = evaluate_object(objs[code], grasps, pool=pool, protocol=proto, hand=hand)
+                            grasps, handle = queued[code]
+                            r = object_metrics(grasps, pool.collect(handle))
                             scales = grasps.scale.double().cpu().numpy()
                             folder.commit(spec.label, code, grasp_rows(spec.label, code, scales, r),
-                                          object_row(spec.label, code, r, t_inf))
+                                          object_row(spec.label, code, r, t_inf.get(code)))
                         if bar:
                             bar.update(1)
     finally:

@@ -51,3 +51,16 @@ def test_revision_worktree_checks_out_and_cleans_up():
     with pytest.raises(RuntimeError, match="cannot check it out"):
         with revision_worktree("no-such-revision-xyz"):
             pass
+
+
+def test_end_to_end_counts_the_workers_cpu(tmp_path):
+    """`bench perf`'s end-to-end figure: bench run --methods gt in a fresh interpreter;
+    the CPU-seconds include the workers' (the driver alone simulates nothing)."""
+    from bench.perf import end_to_end
+
+    root = make_fixture(tmp_path / "fx", grasps_per_object=2)
+    seen = []
+    out = end_to_end(str(root), n=2, workers=(1,), progress=lambda name, w, r: seen.append((name, w)))
+    r = out["current"][1]
+    assert seen == [("current", 1)] and r["n"] >= 3
+    assert r["cpu"] > 0 and r["wall"] > 0 and 0 <= r["success_all"] <= 100

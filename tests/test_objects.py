@@ -220,3 +220,20 @@ def test_decomposed_pieces_sharing_vertices_stay_apart(tmp_path):
     assert sum(p.volume for p in pieces) == pytest.approx(lower.volume + upper.volume)
     # what the groups avoid: connected components of the merged mesh are not the pieces
     assert len(load_mesh(path, process=True).split(only_watertight=False)) != 2
+
+
+@pytest.mark.parametrize("n, k, dup", [(32768, 1024, False), (2000, 2000, True), (600, 50, True), (100, 10, False)])
+def test_blocked_fps_equals_the_plain_loop(n, k, dup):
+    """The spatially culled FPS picks exactly the plain loop's indices, ties included
+    (``dup``: every 7th point a copy of point 0, so equal distances occur)."""
+    from dgtr.geometry.sampling import farthest_point_sampling, farthest_point_sampling_reference
+
+    rng = np.random.default_rng(n)
+    pts = rng.normal(size=(n, 3)) * [1.0, 0.5, 0.1]  # flat, like a plate's surface samples
+    if dup:
+        pts[::7] = pts[0]
+    for seed in (0, 1):
+        fast, ref = farthest_point_sampling(pts, k, seed=seed), farthest_point_sampling_reference(pts, k, seed=seed)
+        assert fast.tolist() == ref.tolist()
+    with pytest.raises(ValueError, match="start"):
+        farthest_point_sampling(pts, k, start=n)

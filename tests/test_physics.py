@@ -149,9 +149,10 @@ def test_lower_bound_is_a_lower_bound(box):
 
 @pytest.mark.parametrize("code", ["pybullet-mug", "proc-torus-100"])
 def test_lower_bound_with_cutoff_answers_the_same_question(code):
-    """``cutoff``: the sphere-culled bound is still a lower bound, equals the plane bound
-    wherever it is within the cutoff, and says "within" only where the plane bound does;
-    points it drops are farther than the cutoff (multi-piece CoACD objects)."""
+    """``cutoff``: the sphere-culled bound is still a lower bound, so every point it puts
+    beyond the cutoff is farther than the cutoff; points within the cutoff of the object
+    are never dropped, and it drops only points the plain bound keeps for nothing
+    (multi-piece CoACD objects)."""
     from dgtr.data.specs import open_dataset
 
     obj = open_dataset("mini:test").load_object(code, dtype=torch.float64)
@@ -164,7 +165,8 @@ def test_lower_bound_with_cutoff_answers_the_same_question(code):
         dist = (-obj.signed_distance(p, 0.1)).clamp_min(0)
         assert (cut <= dist + 1e-9).all()
         within = cut <= cutoff
-        torch.testing.assert_close(cut[within], plain[within], rtol=0, atol=1e-12)  # GEMM rounding of a subset
+        assert within[dist <= cutoff].all()
+        assert (cut[plain == 0] == 0).all()  # inside a piece: both bounds 0
         dropped = (plain <= cutoff) & ~within
         assert (dist[dropped] > cutoff).all()
         assert within.any() and (~within).any()
@@ -226,6 +228,30 @@ def test_pool_matches_in_process(mug, hand):
     assert (one.held == two.held).all()
     np.testing.assert_allclose(one.displacement, two.displacement, equal_nan=True)
     np.testing.assert_array_equal(one.penetration_m, two.penetration_m)
-    with HoldTestPool(workers=2) as pool:  # overlapped prep: same results, in job order
+    with HoldTestPool(workers=2) as pool:  # objects overlap: same results, in job order
         a, b = pool.run_many([(obj, few[:2]), (obj, few)])
     assert (b.held == one.held).all() and (a.held == one.held[:2]).all()
+    assert a.q1 is None
+
+
+def test_pool_splits_an_object_and_scores_q1_in_its_workers(mug, hand):
+    """Chunks of one object on two workers (chunk 2: two tasks per worker), Q1 in the
+    workers: the same rows as in one process, Q1 equal to q1() in the parent, an invalid
+    grasp failing with Q1 0."""
+    from dgtr.hand.model import HandModel
+    from sim_eval.metrics.q1 import q1
+    from sim_eval.physics.pool import HoldTestPool
+
+    obj, g = mug
+    few = _few(g, 4)
+    bad = dataclasses.replace(few, joints=few.joints.clone())
+    bad.joints[1] = float("nan")
+    one = six_direction_test(obj, bad, hands=hand)
+    with HoldTestPool(workers=2, chunk=1) as pool:
+        two = pool.run(obj, bad, q1=True)
+    assert (one.held == two.held).all() and (one.reason == two.reason).all()
+    np.testing.assert_array_equal(one.penetration_m, two.penetration_m)
+    ok = np.flatnonzero(bad.valid_mask().numpy())
+    assert two.q1[1] == 0.0 and len(ok) == 3
+    expect = q1(HandModel(), obj, bad[torch.as_tensor(ok)], penetration_m=one.penetration_m[ok])
+    np.testing.assert_allclose(two.q1[ok], expect, rtol=1e-6, atol=1e-9)

@@ -14,11 +14,22 @@ from __future__ import annotations
 
 from dgtr.data.dexgraspnet import DatasetError, DexGraspNetDataset
 
-__all__ = ["open_dataset", "DATASET_SPEC_HELP"]
+__all__ = ["open_dataset", "absolute_spec", "DATASET_SPEC_HELP"]
 
 DATASET_SPEC_HELP = ("mini[:test|:train|:train-full] (the bundled benchmark; default split test; train-full: the "
                      "bigger train split), dexgraspnet:PATH or PATH "
                      "(a DexGraspNet-layout folder)")
+
+
+def absolute_spec(spec: str) -> str:
+    """``spec`` with a folder that exists made absolute (``dexgraspnet:`` dropped), for
+    a measurement that runs in another working folder; ``mini`` specs unchanged."""
+    from pathlib import Path
+
+    spec = str(spec)
+    if not spec.startswith("mini") and Path(spec.removeprefix("dexgraspnet:")).exists():
+        spec = str(Path(spec.removeprefix("dexgraspnet:")).resolve())
+    return spec
 
 
 def open_dataset(spec: str, split: str | None = None) -> DexGraspNetDataset:

@@ -269,13 +269,16 @@ class ObjectModel:
         (0 inside): the smallest over pieces of the largest face-plane value. Use it to skip
         exact queries for points known to be far (``signed_distance <= -bound``).
 
-        ``cutoff`` (metres at ``scale``): for a caller that only asks whether the bound is
-        ``<= cutoff``. Points whose distance to every piece's bounding sphere (the box's
-        half diagonal plus slack) exceeds it get that sphere bound instead -- also a lower
-        bound, and above ``cutoff`` -- from one ``(N, K)`` GEMM, and the ``(N, K F)`` plane
-        values are computed only for the rest. The answer to ``bound <= cutoff`` can change
-        only for points farther than ``cutoff`` from the object, which an exact query would
-        have rejected anyway.
+        ``cutoff`` (metres at ``scale``): for a caller that uses the bound only to skip
+        exact queries (is it ``<= cutoff``? which points can beat an exact value?). Each
+        (point, piece) pair whose piece's bounding sphere (the box's half diagonal plus
+        slack) is farther than ``cutoff`` takes that sphere distance instead of the piece's
+        plane value -- also a lower bound on the distance to that piece, and above
+        ``cutoff`` -- from one ``(N, K)`` GEMM; plane values are computed only for the other
+        pairs, one small GEMM per piece. The result is still a lower bound on the distance
+        (a minimum over pieces of lower bounds), so ``bound > cutoff`` still proves a point
+        farther than ``cutoff``; it may differ from the plain bound elsewhere (either may
+        be the tighter), which changes which points an exact search visits, never its answer.
         """
         p = self._prepare(points)
         s = _as_col(scale, p)
@@ -287,12 +290,19 @@ class ObjectModel:
         centre = (t["piece_box_lo"] + t["piece_box_hi"]) / 2  # (K, 3)
         radius = t["piece_box_bound2"].sqrt()  # (K,): half diagonal + slack
         d2 = (q * q).sum(-1, keepdim=True) + (centre * centre).sum(-1) - 2 * q @ centre.T  # (N, K)
-        bound = (d2.clamp_min(0).sqrt() - radius).clamp_min(0).amin(-1)  # (N,), normalised units
-        near = bound <= cutoff / s.expand(*p.shape[:-1], 1).reshape(-1)
-        if near.any():
-            bound[near] = torch.cat([self._plane_values(c).amax(-1).amin(-1).clamp_min(0)
-                                     for c in q[near].split(_CHUNK)])
-        return bound.reshape(p.shape[:-1]) * s[..., 0]
+        per_piece = (d2.clamp_min(0).sqrt() - radius).clamp_min(0)  # (N, K) sphere bounds, normalised units
+        limit = cutoff / s.expand(*p.shape[:-1], 1).reshape(-1, 1)  # (N, 1)
+        pair = torch.nonzero(per_piece <= limit)  # (M, 2): (point, piece) pairs worth their planes
+        if len(pair):
+            pair = pair[torch.argsort(pair[:, 1], stable=True)]  # grouped by piece
+            counts = torch.bincount(pair[:, 1], minlength=len(centre)).tolist()
+            pl, qs, vals, start = t["planes"], q[pair[:, 0]], [], 0  # planes (K, F, 4)
+            for k, n in enumerate(counts):
+                if n:
+                    vals.append(torch.addmm(pl[k, :, 3], qs[start:start + n], pl[k, :, :3].T).amax(-1))
+                    start += n
+            per_piece[pair[:, 0], pair[:, 1]] = torch.cat(vals).clamp_min(0)
+        return per_piece.amin(-1).reshape(p.shape[:-1]) * s[..., 0]
 
     def piece_depth(self, points: torch.Tensor, scale: float | torch.Tensor = 1.0, *,
                     return_plane: bool = False) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:

@@ -67,6 +67,8 @@ class HoldResult:
         hand_depth_m: (B,) m, the deepest hand surface point inside the object (NaN if
             invalid).
         protocol: the protocol as a dict. seconds: wall-clock of the whole call.
+        q1: (B,) Q1 of each grasp, when the caller asked for it
+            (:meth:`~sim_eval.physics.pool.HoldTestPool.run` with ``q1=True``), else None.
     """
 
     held: np.ndarray
@@ -77,6 +79,7 @@ class HoldResult:
     hand_depth_m: np.ndarray
     protocol: dict
     seconds: float = 0.0
+    q1: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.held)
@@ -135,7 +138,8 @@ class HoldResult:
         return HoldResult(*(np.concatenate([getattr(r, f) for r in rs])
                             for f in ("held", "displacement", "rotation_deg", "reason", "penetration_m",
                                       "hand_depth_m")),
-                          protocol=rs[0].protocol, seconds=sum(r.seconds for r in rs))
+                          protocol=rs[0].protocol, seconds=sum(r.seconds for r in rs),
+                          q1=None if any(r.q1 is None for r in rs) else np.concatenate([r.q1 for r in rs]))
 
 
 def resolve_protocol(protocol: Protocol | str | None) -> Protocol:
@@ -173,6 +177,11 @@ class SceneCache:
             self._scenes[k] = scene
             self.compiles += 1
         return scene
+
+    def forget(self, key: str) -> None:
+        """Drop every scene of the object ``key`` (all scales and protocols)."""
+        for k in [k for k in self._scenes if k[0] == key]:
+            del self._scenes[k]
 
 
 @dataclasses.dataclass
@@ -284,7 +293,7 @@ def simulate_prepared(scene: HoldScene, prep: PreparedGrasps, index: np.ndarray,
 
 def six_direction_test(obj, grasps: GraspBatch, *, protocol: Protocol | str | None = None,
                        hands: JudgeHands | None = None, scenes: SceneCache | None = None,
-                       reference: bool = False) -> HoldResult:
+                       reference: bool = False, key: str | None = None) -> HoldResult:
     """The hold test for ``grasps`` of one object (see the module doc).
 
     Args:
@@ -295,6 +304,7 @@ def six_direction_test(obj, grasps: GraspBatch, *, protocol: Protocol | str | No
         scenes: a :class:`SceneCache` to reuse across calls (in-process runs only).
             For several processes use :class:`~sim_eval.physics.pool.HoldTestPool`.
         reference: the slow reference simulation loop (tests).
+        key: ``object_key(obj)``, if the caller has it (the scene cache's key).
 
     Returns:
         :class:`HoldResult` with ``B`` rows.
@@ -306,7 +316,7 @@ def six_direction_test(obj, grasps: GraspBatch, *, protocol: Protocol | str | No
     prep = prepare_grasps(obj, grasps, protocol=protocol, hands=hands or JudgeHands())
     result = HoldResult.from_prepared(prep, protocol)
     scenes = scenes if scenes is not None else SceneCache()
-    key = object_key(obj)
+    key = key or object_key(obj)
     for scale, idx in group_by_scale(prep.scale, np.flatnonzero(prep.to_simulate)).items():
         scene = scenes.get(key, obj.scaled_pieces, scale=scale, protocol=protocol)
         out = simulate_prepared(scene, prep, idx, reference=reference)

@@ -1,52 +1,89 @@
-"""A process pool for the hold test: each worker compiles a scene once per (object, scale).
+"""A process pool for the judge: workers prepare, simulate and score; the parent only sends.
 
     with HoldTestPool(workers=2) as pool:
-        for obj, grasps in objects:
-            result = pool.run(obj, grasps, protocol="dexgraspnet")
-        results = list(pool.run_many(objects, protocol="dexgraspnet"))  # prep overlaps simulation
+        result = pool.run(obj, grasps, protocol="dexgraspnet")          # one object
+        result = pool.run(obj, grasps, protocol="dexgraspnet", q1=True)  # and its Q1 (result.q1)
+        results = list(pool.run_many(objects, protocol="dexgraspnet"))  # objects overlap
+        handle = pool.submit(obj, grasps); ...; result = pool.collect(handle)
 
-The parent does the torch work (input checks, penetration gate, squeeze targets --
-batched, cheap); workers only simulate. Workers are started with ``spawn`` (no torch
-state forked into them) and keep a :class:`~sim_eval.physics.hold.SceneCache` for
-their lifetime. Grasps go out in chunks of ``chunk`` grasps of one scale; a worker that
-raises propagates its exception (one bad grasp never raises -- see ``simulate.py`` --
-so an exception here is a real bug).
+Each task is one chunk of one object's grasps, and a worker does the whole judge on it
+(:func:`~sim_eval.physics.hold.six_direction_test`: input checks, penetration gate and
+hand depth, squeeze targets, the simulation; then Q1 when asked), so nothing serial is
+left in the parent but pickling: the object goes out as bytes pickled once per object
+(the parent's whole cost per object), and a worker unpickles it once and keeps it (and
+its compiled scenes, its sampled penetration points) in a small cache of recent objects.
+A chunk is ``max(chunk, ceil(B / workers))`` grasps, so one object's grasps are split only
+as far as the workers need (every worker that gets part of an object pays that object's
+own costs: unpickling, penetration points, scene compilation). :meth:`submit` returns at
+once; submitting several objects before collecting them (:meth:`run_many`, ``bench run``)
+keeps every worker busy across objects. Results equal :func:`six_direction_test`'s, and
+``q1`` equals :func:`sim_eval.metrics.q1.q1` on the valid grasps with the gate's
+penetration (0 for invalid ones).
 
-Workers ignore Ctrl-C and exit when the parent dies (:func:`dgtr.workers.guard_worker`):
-without that a ``kill -9`` of the parent left each worker (about 370 MB) and the
-resource tracker alive for ever.
+Workers are started with ``spawn`` (no torch state forked into them), run torch on one
+thread, and keep their caches for their lifetime. A worker that raises propagates its
+exception (one bad grasp never raises -- see ``simulate.py`` -- so an exception here is
+a real bug). Workers ignore Ctrl-C and exit when the parent dies
+(:func:`dgtr.workers.guard_worker`): without that a ``kill -9`` of the parent left each
+worker (about 370 MB) and the resource tracker alive for ever.
 
 :class:`RayHoldTestPool` is the same pool with Ray tasks instead of local processes
-(``bench run --executor ray``): the parent prepares exactly as here, each chunk becomes
-a Ray task running the same :func:`_work` in a Ray worker (which keeps its own scene
-cache for its lifetime), and the answers are collected the same way, so the results
-are the same arrays.
+(``bench run --executor ray``): each object's bytes are put in Ray's object store once,
+each chunk becomes a Ray task running the same :func:`_work` in a Ray worker (which keeps
+its own caches for its lifetime), and the answers are collected the same way, so the
+results are the same arrays.
 """
 from __future__ import annotations
 
+import collections
 import concurrent.futures as cf
+import dataclasses
+import math
 import multiprocessing as mp
 import os
+import pickle
 import time
 from typing import Iterable, Iterator
 
 import numpy as np
 import torch
 
-from dgtr.grasp import GraspBatch, group_by_scale
+from dgtr.grasp import GraspBatch
 from dgtr.workers import guard_worker
-from sim_eval.physics.hold import (HoldResult, JudgeHands, PreparedGrasps, SceneCache, object_key,
-                                   prepare_grasps, resolve_protocol, simulate_prepared)
+from sim_eval.physics.hold import HoldResult, JudgeHands, SceneCache, object_key, resolve_protocol, six_direction_test
 from sim_eval.physics.protocol import Protocol
 
-__all__ = ["HoldTestPool", "RayHoldTestPool"]
+__all__ = ["HoldTestPool", "RayHoldTestPool", "PoolHandle"]
 
-# A worker process's own scene cache (set by the pool's initializer, one per process,
-# never shared): the parent never touches it.
-_CACHE: SceneCache | None = None
+#: objects a worker keeps (each with its scenes; a few MB each)
+_KEEP_OBJECTS = 4
+
+
+class _WorkerState:
+    """One worker process's caches (never shared; the parent never touches them)."""
+
+    def __init__(self) -> None:
+        self.objects: collections.OrderedDict[str, object] = collections.OrderedDict()
+        self.scenes = SceneCache()
+        self.hands = JudgeHands()
+        self.q1_hand = None
+
+    def object(self, key: str, payload: bytes):
+        obj = self.objects.pop(key, None)
+        if obj is None:
+            obj = pickle.loads(payload)
+            if len(self.objects) >= _KEEP_OBJECTS:  # forget the oldest object and its scenes
+                old, _ = self.objects.popitem(last=False)
+                self.scenes.forget(old)
+        self.objects[key] = obj
+        return obj
+
+
+_STATE: _WorkerState | None = None
+
 
 def _init_worker(parent_pid: int | None) -> None:
-    global _CACHE
+    global _STATE
     if parent_pid is not None:  # a local pool's worker; Ray manages its own workers' lives
         guard_worker(parent_pid)
     # MuJoCo prints each warning and appends it to MUJOCO_LOG.TXT in the working folder; the
@@ -55,29 +92,46 @@ def _init_worker(parent_pid: int | None) -> None:
 
     mujoco.set_mju_user_warning(lambda msg: None)
     torch.set_num_threads(1)
-    _CACHE = SceneCache()
+    _STATE = _WorkerState()
 
 
-class _Pieces:
-    """Picklable stand-in for ``ObjectModel.scaled_pieces``: normalised pieces as arrays."""
-
-    def __init__(self, obj) -> None:
-        self.vertices = [np.asarray(p.vertices, np.float64) for p in obj.pieces]
-        self.faces = [np.asarray(p.faces, np.int64) for p in obj.pieces]
-
-    def __call__(self, scale: float) -> list:
-        import trimesh
-
-        return [trimesh.Trimesh(v * scale, f, process=False) for v, f in zip(self.vertices, self.faces)]
-
-
-def _work(key: str, pieces: _Pieces, scale: float, protocol: dict, prep: PreparedGrasps,
-          index: np.ndarray, reference: bool) -> tuple[np.ndarray, dict, int]:
-    if _CACHE is None:  # a Ray worker's first task (a local worker ran _init_worker)
+def _work(key: str, payload: bytes, protocol: dict, grasps: dict, index: np.ndarray, reference: bool,
+          with_q1: bool) -> tuple[np.ndarray, dict]:
+    """The judge on one chunk: ``grasps`` as numpy arrays (:meth:`GraspBatch` fields);
+    returns ``(index, {HoldResult field: rows, "q1": rows if with_q1})``."""
+    if _STATE is None:  # a Ray worker's first task (a local worker ran _init_worker)
         _init_worker(None)
-    assert _CACHE is not None
-    scene = _CACHE.get(key, pieces, scale=scale, protocol=Protocol.from_dict(protocol))
-    return index, simulate_prepared(scene, prep, index, reference=reference), _CACHE.compiles
+    assert _STATE is not None
+    obj = _STATE.object(key, payload)
+    g = GraspBatch(**{k: torch.from_numpy(v) for k, v in grasps.items()})
+    r = six_direction_test(obj, g, protocol=Protocol.from_dict(protocol), hands=_STATE.hands, scenes=_STATE.scenes,
+                           reference=reference, key=key)
+    out = {f: getattr(r, f) for f in _ROW_FIELDS}
+    if with_q1:
+        from dgtr.hand.model import HandModel
+        from sim_eval.metrics.q1 import q1
+
+        if _STATE.q1_hand is None:
+            _STATE.q1_hand = HandModel()
+        q = np.zeros(len(g))
+        ok = g.valid_mask().numpy()
+        if ok.any():
+            q[ok] = q1(_STATE.q1_hand, obj, g[torch.as_tensor(np.flatnonzero(ok))],
+                       penetration_m=r.penetration_m[ok])
+        out["q1"] = q
+    return index, out
+
+
+_ROW_FIELDS = ("held", "displacement", "rotation_deg", "reason", "penetration_m", "hand_depth_m")
+
+
+@dataclasses.dataclass
+class PoolHandle:
+    """What :meth:`HoldTestPool.submit` returns: the queued chunks of one object."""
+
+    result: HoldResult
+    futures: list
+    t0: float
 
 
 class HoldTestPool:
@@ -85,10 +139,10 @@ class HoldTestPool:
 
     Args:
         workers: processes; ``None`` = ``os.cpu_count()``.
-        chunk: grasps per task (smaller balances better, larger sends less).
+        chunk: the smallest number of grasps per task (see the module doc).
     """
 
-    def __init__(self, *, workers: int | None = None, chunk: int = 8) -> None:
+    def __init__(self, *, workers: int | None = None, chunk: int = 16) -> None:
         n = workers or os.cpu_count() or 1
         if n < 1:
             raise ValueError(f"workers: expected >= 1 or None, got {workers}")
@@ -96,7 +150,6 @@ class HoldTestPool:
             raise ValueError(f"chunk: expected >= 1, got {chunk}")
         self.workers, self.chunk = n, chunk
         self._ex: cf.ProcessPoolExecutor | None = None
-        self._hands = JudgeHands()
 
     def __enter__(self) -> "HoldTestPool":
         self._ex = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=mp.get_context("spawn"),
@@ -112,57 +165,65 @@ class HoldTestPool:
             self._ex = None
 
     def run(self, obj, grasps: GraspBatch, *, protocol: Protocol | str | None = None,
-            reference: bool = False) -> HoldResult:
-        """Same contract as :func:`~sim_eval.physics.hold.six_direction_test` (the pool
-        owns its :class:`JudgeHands`)."""
-        return self._collect(*self._submit(obj, grasps, protocol=protocol, reference=reference))
+            reference: bool = False, q1: bool = False) -> HoldResult:
+        """Same contract as :func:`~sim_eval.physics.hold.six_direction_test`; with
+        ``q1`` the result's ``q1 (B,)`` holds each grasp's Q1 too."""
+        return self.collect(self.submit(obj, grasps, protocol=protocol, reference=reference, q1=q1))
 
-    def run_many(self, jobs: Iterable[tuple[object, GraspBatch]], *,
-                 protocol: Protocol | str | None = None, reference: bool = False) -> Iterator[HoldResult]:
-        """:meth:`run` for each ``(obj, grasps)`` of ``jobs``, yielded in order, with the
-        parent's serial preparation (gate + squeeze) of job ``k + 1`` overlapping the
-        workers' simulation of job ``k``. Results equal :meth:`run`'s; a result's
-        ``seconds`` runs from its preparation to its collection, so they overlap.
-        """
-        pending = None
+    def run_many(self, jobs: Iterable[tuple[object, GraspBatch]], *, protocol: Protocol | str | None = None,
+                 reference: bool = False, q1: bool = False, ahead: int | None = None) -> Iterator[HoldResult]:
+        """:meth:`run` for each ``(obj, grasps)`` of ``jobs``, yielded in order, with up to
+        ``ahead`` jobs (default: ``2 * workers``) queued beyond the one being collected.
+        Results equal :meth:`run`'s; a result's ``seconds`` runs from its submission to its
+        collection, so they overlap."""
+        ahead = 2 * self.workers if ahead is None else ahead
+        pending: collections.deque[PoolHandle] = collections.deque()
         for obj, grasps in jobs:
-            submitted = self._submit(obj, grasps, protocol=protocol, reference=reference)
-            if pending is not None:
-                yield self._collect(*pending)
-            pending = submitted
-        if pending is not None:
-            yield self._collect(*pending)
+            pending.append(self.submit(obj, grasps, protocol=protocol, reference=reference, q1=q1))
+            if len(pending) > ahead:
+                yield self.collect(pending.popleft())
+        while pending:
+            yield self.collect(pending.popleft())
 
-    def _send(self, *objects):
-        """What a task's large arguments travel as (here: themselves, pickled per task)."""
-        return objects
+    def _send(self, payload: bytes):
+        """What an object's bytes travel as (here: themselves, copied into each task)."""
+        return payload
 
-    def _submit(self, obj, grasps: GraspBatch, *, protocol, reference
-                ) -> tuple[HoldResult, list[cf.Future], float]:
-        """Prepare in the parent and queue the simulations; returns (partial result, futures, t0)."""
+    def submit(self, obj, grasps: GraspBatch, *, protocol: Protocol | str | None = None,
+               reference: bool = False, q1: bool = False) -> PoolHandle:
+        """Queue ``grasps`` of ``obj`` (returns at once); :meth:`collect` waits for them."""
         if self._ex is None:
             raise RuntimeError("HoldTestPool: use it as a context manager (`with HoldTestPool() as pool:`)")
+        if not isinstance(grasps, GraspBatch):
+            raise TypeError(f"grasps: expected a GraspBatch, got {type(grasps).__name__}")
         t0 = time.perf_counter()
         protocol = resolve_protocol(protocol)
-        prep = prepare_grasps(obj, grasps, protocol=protocol, hands=self._hands)
-        result = HoldResult.from_prepared(prep, protocol)
-        key, pdict = object_key(obj), protocol.to_dict()
-        pieces, prep_arg = self._send(_Pieces(obj), prep)
+        B = len(grasps)
+        result = HoldResult.empty(B, protocol)
+        result.q1 = np.zeros(B) if q1 else None
         futures = []
-        for scale, idx in group_by_scale(prep.scale, np.flatnonzero(prep.to_simulate)).items():
-            for s in range(0, len(idx), self.chunk):
-                futures.append(self._ex.submit(_work, key, pieces, scale, pdict, prep_arg,
-                                               idx[s:s + self.chunk], reference))
-        return result, futures, t0
+        if B:
+            key, pdict = object_key(obj), protocol.to_dict()
+            payload = self._send(pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
+            g = grasps.to(device="cpu")  # its own dtype: the input checks see what the method gave
+            arrays = {f.name: getattr(g, f.name).detach().numpy() for f in dataclasses.fields(GraspBatch)}
+            size = max(self.chunk, math.ceil(B / self.workers))
+            for s in range(0, B, size):
+                idx = np.arange(s, min(B, s + size))
+                part = {k: v[s:s + size] for k, v in arrays.items()}
+                futures.append(self._ex.submit(_work, key, payload, pdict, part, idx, reference, q1))
+        return PoolHandle(result, futures, t0)
 
     @staticmethod
-    def _collect(result: HoldResult, futures: list[cf.Future], t0: float) -> HoldResult:
-        """Fill ``result`` from the workers' answers (a worker's exception propagates)."""
-        for fut in cf.as_completed(futures):
-            idx, out, _ = fut.result()
+    def collect(handle: PoolHandle) -> HoldResult:
+        """Wait for a :meth:`submit` ted object and return its result (a worker's exception
+        propagates)."""
+        result = handle.result
+        for fut in cf.as_completed(handle.futures):
+            idx, out = fut.result()
             for k, v in out.items():
                 getattr(result, k)[idx] = v
-        result.seconds = time.perf_counter() - t0
+        result.seconds = time.perf_counter() - handle.t0
         return result
 
 
@@ -187,12 +248,11 @@ class RayHoldTestPool(HoldTestPool):
             (the cluster's CPUs decide).
         chunk: grasps per task.
 
-    Every node needs this package (and its data) installed at the same version; the
-    object's pieces and the prepared grasps are put in Ray's object store once per
-    object, not once per task. A Ray instance this pool started is shut down on exit.
+    Every node needs this package installed at the same version; each object's bytes
+    are put in Ray's object store once per object, not once per task. A Ray instance this pool started is shut down on exit.
     """
 
-    def __init__(self, *, address: str | None = None, workers: int | None = None, chunk: int = 8) -> None:
+    def __init__(self, *, address: str | None = None, workers: int | None = None, chunk: int = 16) -> None:
         try:
             import ray
         except ImportError:
@@ -219,5 +279,5 @@ class RayHoldTestPool(HoldTestPool):
             self._ray.shutdown()
             self._started = False
 
-    def _send(self, *objects):
-        return tuple(self._ray.put(o) for o in objects)
+    def _send(self, payload: bytes):
+        return self._ray.put(payload)

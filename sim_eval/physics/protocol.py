@@ -71,6 +71,16 @@ grasps, see ``sim_eval/physics/README.md``):
 - ``kp = 200`` (then at ``timestep = 0.002``) kept: the prototype's ``timestep = 0.001, kp = 1000``
   measured the same 80.0% on the quick subset (controls equal) at twice the steps.
 - ``friction = 3.0`` for DexGraspNet (its PhysX value), ``0.6`` for DexGraspBench.
+- ``early_success_time = 0.1`` s (0.25 s before the [harness] issue): a held direction
+  stops after 0.1 s of projected rest instead of 0.25 s, about 5 contact time constants
+  (``solref`` 0.02 s). ``bench validate-judge`` on the 1,141 shared grasps and their
+  three controls gave the same per-object, per-direction rates and failure counts in all
+  20 (object, condition) rows at 0.25, 0.1 and 0.05 s (wall 300 / 243 / 145 s, 2 workers,
+  a loaded machine). On 12 ``mini:test`` objects with gt, dgtr, ddg and unidexgrasp (944
+  grasps, TTA off) 0.1 and 0.05 each flipped the same one grasp of 944 (a gt grasp on
+  proc-cylinder-100 that slips in +z late in the full hold) from slipped to held; every
+  other verdict was unchanged. 0.05 would save about another 15% of the steps; 0.1 keeps
+  a margin over the contacts' settling time.
 """
 from __future__ import annotations
 
@@ -396,7 +406,7 @@ class Protocol:
     early_exit: bool = True
     lost_contact_time: float = 0.1
     early_success: bool = True
-    early_success_time: float = 0.25
+    early_success_time: float = 0.1
     early_success_margin: float = 0.5
     max_steps_per_grasp: int = 20_000
     max_seconds_per_grasp: float = 60.0

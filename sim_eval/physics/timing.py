@@ -30,9 +30,11 @@ from sim_eval.physics.simulate import reset_scene
 __all__ = ["judge_timing", "judge_breakdown", "STAGES"]
 
 
-def judge_timing(ds: DexGraspNetDataset, *, n: int = 10, protocol: str = "dexgraspnet") -> dict:
+def judge_timing(ds: DexGraspNetDataset, *, n: int = 10, protocol: str = "dexgraspnet",
+                 throughput: bool = True) -> dict:
     """Returns ``sim_s_per_grasp``, ``n_simulated``, ``mj_step_us`` (per object),
-    ``full_grasp_steps``, ``grasps_per_s`` ``{1: .., 2: ..}`` (see the module doc)."""
+    ``full_grasp_steps``, ``grasps_per_s`` ``{1: .., 2: ..}`` (see the module doc; empty
+    without ``throughput``)."""
     p = get_protocol(protocol)
     hands, cache = JudgeHands(), SceneCache()
     sim_s, n_sim, step_us, work = 0.0, 0, [], []
@@ -53,15 +55,15 @@ def judge_timing(ds: DexGraspNetDataset, *, n: int = 10, protocol: str = "dexgra
             t0 = time.perf_counter()
             mujoco.mj_step(scene.model, scene.data, nstep=500)
             step_us.append((time.perf_counter() - t0) / 500 * 1e6)
-    throughput = {}
-    for workers in (1, 2):
+    gps = {}
+    for workers in ((1, 2) if throughput else ()):
         with HoldTestPool(workers=workers) as pool:
             pool.run(*work[0], protocol=p)  # warm-up: worker start, compile
             t0 = time.perf_counter()
             done = sum(len(pool.run(o, g, protocol=p)) for o, g in work)
-            throughput[workers] = done / (time.perf_counter() - t0)
+            gps[workers] = done / (time.perf_counter() - t0)
     return dict(sim_s_per_grasp=sim_s / max(n_sim, 1), n_simulated=n_sim, mj_step_us=step_us,
-                full_grasp_steps=p.settle_steps + 6 * p.hold_steps, grasps_per_s=throughput)
+                full_grasp_steps=p.settle_steps + 6 * p.hold_steps, grasps_per_s=gps)
 
 
 STAGES = ("prepare", "compile", "simulate", "q1", "diversity")
@@ -120,12 +122,10 @@ def judge_breakdown(root: str, *, n: int = 20, protocol: str = "dexgraspnet", ba
     import contextlib
     from pathlib import Path
 
-    from dgtr.data.specs import open_dataset
+    from dgtr.data.specs import absolute_spec, open_dataset
     from dgtr.provenance import revision_worktree
 
-    spec = str(root)
-    if not spec.startswith("mini") and Path(spec.removeprefix("dexgraspnet:")).exists():
-        spec = str(Path(spec.removeprefix("dexgraspnet:")).resolve())
+    spec = absolute_spec(root)
     codes = open_dataset(spec).codes
     with contextlib.ExitStack() as stack:
         trees = [("current", Path(__file__).resolve().parents[2])]
