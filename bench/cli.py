@@ -422,7 +422,8 @@ def _add_perf(p: argparse.ArgumentParser) -> None:
     p.add_argument("what", nargs="?", default="all", choices=["all", "synth", "steps", "judge", "latency"],
                    help="all (the default): the suite's figures in one run, as ratios (bench/perf.py: the judge's "
                         "CPU time by stage, judge vs bare mj_step, end-to-end CPU-s per grasp of bench run --methods "
-                        "gt with 1 and 2 workers, DGTR vs the 16-pass UniDexGrasp at batch 1; a few minutes); "
+                        "gt with 1 and 2 workers, DGTR vs the 16-pass UniDexGrasp at batch 1; about 10 minutes on 2 cores, "
+                        "twice that with --baseline); "
                         "synth: where grasp-synthesis time goes; steps: validated yield and throughput "
                         "against the optimiser's step count (--steps, --objects); judge: hold-test time per "
                         "grasp, bare mj_step cost and 1- vs 2-worker throughput on --root; latency: each of "
@@ -794,8 +795,8 @@ COMMANDS = {
              _add_ship, _run_ship),
     "synth": ("synthesise grasps for meshes (DexGraspNet energy + optimiser), keep those that pass the "
               "six-direction test; writes a DexGraspNet-layout dataset", _add_synth, _run_synth),
-    "perf": ("measure where time goes (synth: one optimiser step by energy term; steps: yield against step "
-             "count; judge: the hold test)",
+    "perf": ("the suite's performance figures in one run (the default), or where time goes (synth: one "
+             "optimiser step by energy term; steps: yield against step count; judge: the hold test)",
              _add_perf, _run_perf),
     "build-mini": ("rebuild the bundled mini benchmark (80 objects; resumable)", _add_build_mini, _run_build_mini),
     "validate-judge": ("validate the hold test on Isaac-Gym-validated grasps against three negative controls "

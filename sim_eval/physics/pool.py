@@ -103,7 +103,7 @@ def _work(key: str, payload: bytes, protocol: dict, grasps: dict, index: np.ndar
         _init_worker(None)
     assert _STATE is not None
     obj = _STATE.object(key, payload)
-    g = GraspBatch(**{k: torch.from_numpy(v) for k, v in grasps.items()})
+    g = GraspBatch(**{k: torch.tensor(v) for k, v in grasps.items()})  # a copy: Ray's arrays are read-only
     r = six_direction_test(obj, g, protocol=Protocol.from_dict(protocol), hands=_STATE.hands, scenes=_STATE.scenes,
                            reference=reference, key=key)
     out = {f: getattr(r, f) for f in _ROW_FIELDS}
