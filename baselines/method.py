@@ -87,6 +87,18 @@ class GraspMethod(abc.ABC):
         default: nothing to switch off."""
         return contextlib.nullcontext()
 
+    def timed_predict(self, observations: Sequence[Observation], *, seed: int) -> float:
+        """Milliseconds of one :meth:`predict` call inside :meth:`uncached`, its output
+        discarded (the harness's batch-1 ``t_inf_ms``). A method that runs elsewhere (a
+        Ray actor: :class:`bench.remote.RemoteMethod`) overrides it to time the call
+        where it runs, without the transfer."""
+        import time
+
+        with self.uncached():
+            t0 = time.perf_counter()
+            self.predict(observations, seed=seed)
+            return 1000 * (time.perf_counter() - t0)
+
     def run_notes(self, codes: Sequence[str]) -> list[str]:
         """One-line notes for the end of a run over ``codes`` (e.g. inputs it was given
         that no observation used). Default: none."""

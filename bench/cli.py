@@ -116,10 +116,17 @@ def _add_run(p: argparse.ArgumentParser) -> None:
                         "local Ray instance's CPUs")
     p.add_argument("--executor", choices=["local", "ray"], default="local",
                    help="where the physics runs: local (a process pool, the default) or ray (Ray tasks; pip "
-                        "install \"dgtr-bench[ray]\"); the same tables and resume either way; inference stays here")
+                        "install \"dgtr-bench[ray]\"); the same tables and resume either way; inference: see --inference")
     p.add_argument("--address", default=None,
                    help="with --executor ray: the cluster to join (e.g. auto, HOST:6379, ray://HOST:10001); "
                         "default: start a local Ray instance")
+    p.add_argument("--inference", choices=["driver", "ray"], default="driver",
+                   help="where the methods run: driver (this process, the default) or ray (with --executor ray: "
+                        "each learned method in a Ray actor of its own; gt and file: stay here). The run's tables "
+                        "and identity do not depend on it")
+    p.add_argument("--inference-gpus", type=float, default=None, metavar="G",
+                   help="with --inference ray: GPUs per method actor (default 1; 0.5 shares one; 0: a CPU actor). "
+                        "Name the device too, e.g. --method-arg dgtr.device=cuda")
     p.add_argument("--batch-objects", type=positive_int, default=8, metavar="N",
                    help="objects whose observations go to a method in one predict call (default 8)")
     p.add_argument("--timing-objects", type=_non_negative_int, default=10, metavar="N",
@@ -169,6 +176,8 @@ def _run_run(args: argparse.Namespace) -> int:
                     ("--workers", args.workers), ("--batch-objects", args.batch_objects)):
         if v is not None and v < 1:
             raise UsageError(f"{name}: expected a positive integer, got {v}")
+    if args.inference_gpus is not None and args.inference != "ray":
+        raise UsageError("--inference-gpus: only with --inference ray")
     methods = parse_method_specs(args.methods, args.method_args)
     args._resume_hint = f"finished objects are kept in {args.out}; rerun the same command to resume"
     rows = run_benchmark(dataset=args.dataset, methods=methods, protocol=args.protocol,
@@ -177,7 +186,8 @@ def _run_run(args: argparse.Namespace) -> int:
                          objects=parse_objects(args.objects),
                          seed=args.seed, workers=args.workers, batch_objects=args.batch_objects, out=args.out,
                          force=args.force, progress=sys.stderr.isatty(), timing_objects=args.timing_objects,
-                         executor=args.executor, address=args.address)
+                         executor=args.executor, address=args.address, inference=args.inference,
+                         inference_gpus=1.0 if args.inference_gpus is None else args.inference_gpus)
     print(" | ".join(SUMMARY_COLUMNS))
     for r in rows:
         print(" | ".join(f"{r[c]:.2f}" if isinstance(r[c], float) else str(r[c]) for c in SUMMARY_COLUMNS))

@@ -1,5 +1,6 @@
-"""[harness]: `bench run --executor ray` gives the local pool's tables (skipped without
-Ray), and grasps.parquet equals grasps.csv (skipped without pyarrow)."""
+"""[harness]: `bench run --executor ray` gives the local pool's tables, and `--inference
+ray` (methods in Ray actors) the driver's (skipped without Ray); grasps.parquet equals
+grasps.csv (skipped without pyarrow)."""
 import csv
 
 import pytest
@@ -54,3 +55,59 @@ def test_parquet_equals_csv(local_run):
     b = pd.read_csv(local_run / "grasps.csv", keep_default_na=False, na_values=["nan", ""], dtype={"reason": str})
     pd.testing.assert_frame_equal(a, b)
     assert a["held_+x"].dtype.kind == "i" and a["q1"].dtype.kind == "f"
+
+
+DGTR = ("--method-arg", "dgtr.tta=False", "--timing-objects", "1")
+
+
+def test_ray_inference_actor_gives_the_drivers_grasps(fixture_root, tmp_path):
+    pytest.importorskip("ray")
+    import json
+
+    local = gt_run(fixture_root, tmp_path / "driver", *DGTR, methods="gt,dgtr", workers=2)
+    out = gt_run(fixture_root, tmp_path / "actor", *DGTR, "--executor", "ray", "--inference", "ray",
+                 "--inference-gpus", "0", methods="gt,dgtr", workers=2)
+    for name in ("grasps.csv", "objects.csv"):
+        drop = ("sim_seconds", "t_inf_ms")
+        assert _rows(out / name, drop) == _rows(local / name, drop), name
+    m = json.loads((out / "manifest.json").read_text())
+    assert m["inference"]["gt"] == {"where": "driver"}
+    assert m["inference"]["dgtr"]["where"] == "ray" and m["inference"]["dgtr"]["gpus"] == 0.0
+    assert json.loads((local / "manifest.json").read_text())["inference"]["dgtr"] == {"where": "driver"}
+    # timed in the actor: one timed object per method
+    t = [r["t_inf_ms"] for r in _rows(out / "objects.csv") if r["method"] == "dgtr"]
+    assert float(t[0]) > 0 and t[1] == ""
+
+
+def test_ray_inference_refuses_gpus_the_cluster_lacks(fixture_root, tmp_path, capsys):
+    pytest.importorskip("ray")
+    assert main(["run", "--dataset", f"dexgraspnet:{fixture_root}", "--methods", "dgtr", "--out", str(tmp_path / "x"),
+                 "--executor", "ray", "--workers", "1", "--inference", "ray", "--inference-gpus", "1"]) == 2
+    assert "the Ray cluster has 0 GPU(s)" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("extra, says", [(("--inference", "ray"), "only with executor ray"),
+                                         (("--inference-gpus", "1"), "only with --inference ray")])
+def test_inference_options_need_their_partners(fixture_root, tmp_path, capsys, extra, says):
+    assert main(["run", "--dataset", f"dexgraspnet:{fixture_root}", "--methods", "dgtr", "--out", str(tmp_path / "x"),
+                 *extra]) == 2
+    assert says in capsys.readouterr().err
+
+
+def test_an_actors_error_comes_back_as_the_methods_own(fixture_root, tmp_path, capsys):
+    pytest.importorskip("ray")
+    assert main(["run", "--dataset", f"dexgraspnet:{fixture_root}", "--methods", "dgtr", "--out", str(tmp_path / "x"),
+                 "--executor", "ray", "--workers", "1", "--inference", "ray", "--inference-gpus", "0",
+                 "--method-arg", f"dgtr.checkpoint={tmp_path / 'nothing'}"]) == 1
+    assert "no DGTR checkpoint" in capsys.readouterr().err
+
+
+def test_unwrap_keeps_the_error_class():
+    from bench.remote import _unwrap
+    from baselines.method import MethodError, MethodUsageError
+
+    assert _unwrap(("ok", 3)) == 3
+    with pytest.raises(MethodUsageError, match="bad option"):
+        _unwrap(("error", ("baselines.method", "MethodUsageError", "bad option")))
+    with pytest.raises(MethodError, match="odd"):  # not a BenchError class: a MethodError
+        _unwrap(("error", ("builtins", "SystemExit", "odd")))

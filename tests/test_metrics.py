@@ -84,6 +84,27 @@ def test_penetration_matches_brute_force(hand64):
     assert eta_tb(np.array([0.0, 0.2])) == 50.0
 
 
+def test_clamped_penetration_is_the_full_kernel_clamped(hand64):
+    """The judge's culled form (only pairs inside a primitive's bounding sphere) gives
+    the full kernel's numbers clamped at 0, to rounding, on hands in, near and far from
+    a box; the per-link form refuses it."""
+    from dgtr.hand.penetration import object_penetration
+    from dgtr.objects.model import ObjectModel
+    import trimesh
+
+    obj = ObjectModel([trimesh.creation.box(extents=[1.0, 0.6, 0.4])], dtype=torch.float64)
+    t = torch.zeros(12, 3, dtype=torch.float64)
+    t[:, 1] = torch.linspace(-0.05, 0.35, 12)
+    g = GraspBatch(t, random_rotations(12, seed=3), random_joints(12, seed=3), torch.full((12,), 0.1, dtype=torch.float64))
+    pts = penetration_points(obj, 1024)
+    full = object_penetration(hand64, g, pts, chunk=5)
+    culled = object_penetration(hand64, g, pts, clamped=True, chunk=5)
+    assert (full > 0).any() and (full < 0).any()  # some hands inside, some clear of it
+    torch.testing.assert_close(culled, full.clamp_min(0), rtol=0, atol=1e-15)
+    with pytest.raises(ValueError, match="per_link"):
+        object_penetration(hand64, g, pts, clamped=True, per_link=True)
+
+
 def test_q1_zero_when_penetrating_or_far(hand64):
     from dgtr.objects.model import ObjectModel
     import trimesh

@@ -52,7 +52,7 @@ def penetration_points(obj, n: int = PEN_POINTS) -> torch.Tensor:
 
 
 def object_penetration(hand, grasps: GraspBatch, object_points: torch.Tensor, *, per_link: bool = False,
-                       chunk: int = 64) -> torch.Tensor:
+                       clamped: bool = False, chunk: int = 64) -> torch.Tensor:
     """Deepest signed distance of the object's points inside the hand, per grasp.
 
     Args:
@@ -61,12 +61,19 @@ def object_penetration(hand, grasps: GraspBatch, object_points: torch.Tensor, *,
         object_points: ``(P, 3)`` points of the *normalised* object; scaled here by
             each grasp's ``scale``.
         per_link: also keep the link axis.
+        clamped: return ``max(0, .)`` -- the depth of the deepest point inside, 0 when
+            none is -- through :meth:`HandModel.depth_inside`, which evaluates only the
+            (point, primitive) pairs within the primitive's bounding sphere: the same
+            numbers as the unclamped result clamped at 0 (to rounding; a test), at a
+            fraction of the cost (the judge's gate and Pen use it). Not with ``per_link``.
 
     Returns:
         ``(B,)`` metres (or ``(B, L)`` with ``per_link``), in ``hand.dtype``: positive
         when some point is inside the hand; negative values are the clearance of the
-        nearest point (not clamped -- Pen clamps at 0).
+        nearest point (not clamped -- Pen clamps at 0), unless ``clamped``.
     """
+    if clamped and per_link:
+        raise ValueError("object_penetration: clamped and per_link do not go together")
     out = []
     pts = object_points.to(device=hand.device, dtype=hand.dtype)
     with torch.no_grad():
@@ -74,7 +81,8 @@ def object_penetration(hand, grasps: GraspBatch, object_points: torch.Tensor, *,
             g = grasps[i:i + chunk].to(device=hand.device, dtype=hand.dtype)
             T = hand.link_poses(g)  # (b, L, 4, 4)
             p = pts[None] * g.scale[:, None, None]  # (b, P, 3)
-            sd = hand.signed_distance(T, p, per_link=per_link)  # (b, P) or (b, P, L)
+            sd = (hand.depth_inside(T, p) if clamped  # (b, P)
+                  else hand.signed_distance(T, p, per_link=per_link))  # (b, P) or (b, P, L)
             out.append(sd.amax(dim=1))
     if not out:
         shape = (0, hand.num_links) if per_link else (0,)

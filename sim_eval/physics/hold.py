@@ -14,7 +14,8 @@ Pipeline, per call:
 2. Penetration gate (torch, batched): Pen's kernel and point set
    (:func:`dgtr.hand.penetration.object_penetration` on
    :func:`dgtr.hand.penetration.penetration_points`, ``protocol.penetration_points``
-   of them), so the gate and Pen are one number, ``HoldResult.penetration_m``; and the
+   of them; ``clamped``: only point-primitive pairs within a primitive's bounding
+   sphere are evaluated), so the gate and Pen are one number, ``HoldResult.penetration_m``; and the
    other side, the hand's own surface points inside the object
    (:func:`dgtr.hand.penetration.hand_in_object_depth`, ``HoldResult.hand_depth_m``),
    which catches a hand buried inside the object (Pen 0). Either deeper than
@@ -27,7 +28,8 @@ Pipeline, per call:
 
 State is explicit: the float64 hands live in a :class:`JudgeHands` and compiled scenes
 in a :class:`SceneCache`, both owned by the caller (pass them to reuse them across
-calls); the penetration points are cached by the :class:`ObjectModel` they belong to.
+calls); the penetration points are cached by the :class:`ObjectModel` they belong to
+(the pool computes them in the parent, once per object, and ships them in the pickle).
 """
 from __future__ import annotations
 
@@ -62,8 +64,8 @@ class HoldResult:
         reason: (B, 6) str, ``""`` where held, else one of ``REASONS``.
         grasp_reason: (B,) str, ``""`` if held in all six, else the first direction's reason.
         success_any: (B,) bool, held in >= 1 direction. success_all: (B,) held in all six.
-        penetration_m: (B,) m, the start pose's deepest penetration of object points
-            into the hand -- Pen (NaN if invalid).
+        penetration_m: (B,) m >= 0, the start pose's deepest penetration of object
+            points into the hand, 0 when none is inside -- Pen (NaN if invalid).
         hand_depth_m: (B,) m, the deepest hand surface point inside the object (NaN if
             invalid).
         protocol: the protocol as a dict. seconds: wall-clock of the whole call.
@@ -249,7 +251,7 @@ def prepare_grasps(obj, grasps: GraspBatch, *, protocol: Protocol, hands: JudgeH
     reason = np.where(valid.numpy(), "", "invalid_input").astype(object)
     # the gate's number is Pen's (always reported): one kernel, one point set
     pen = object_penetration(hand, safe, penetration_points(obj, protocol.penetration_points),
-                             chunk=chunk).numpy().astype(np.float64)
+                             clamped=True, chunk=chunk).numpy().astype(np.float64)
     pen[~valid.numpy()] = np.nan
     depth = hand_in_object_depth(hands.for_points(HAND_DEPTH_POINTS), obj, safe,
                                  chunk=chunk).numpy().astype(np.float64)

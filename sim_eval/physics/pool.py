@@ -49,6 +49,7 @@ import numpy as np
 import torch
 
 from dgtr.grasp import GraspBatch
+from dgtr.hand.penetration import penetration_points
 from dgtr.workers import guard_worker
 from sim_eval.physics.hold import HoldResult, JudgeHands, SceneCache, object_key, resolve_protocol, six_direction_test
 from sim_eval.physics.protocol import Protocol
@@ -204,6 +205,8 @@ class HoldTestPool:
         futures = []
         if B:
             key, pdict = object_key(obj), protocol.to_dict()
+            # once here, cached on obj and pickled with it, instead of once per worker and object
+            penetration_points(obj, protocol.penetration_points)
             payload = self._send(pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
             g = grasps.to(device="cpu")  # its own dtype: the input checks see what the method gave
             arrays = {f.name: getattr(g, f.name).detach().numpy() for f in dataclasses.fields(GraspBatch)}
@@ -225,6 +228,19 @@ class HoldTestPool:
                 getattr(result, k)[idx] = v
         result.seconds = time.perf_counter() - handle.t0
         return result
+
+
+def init_ray(ray, *, address: str | None, workers: int | None) -> bool:
+    """Connect to the cluster at ``address``, or start a local instance of ``workers``
+    CPUs (``None``: all cores), unless Ray is already initialised (then it is used as
+    it is). Returns whether this call started it (the caller then shuts it down)."""
+    if ray.is_initialized():
+        return False
+    kwargs = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
+    if address is None:
+        kwargs["num_cpus"] = workers or os.cpu_count() or 1
+    ray.init(address=address, **kwargs)
+    return True
 
 
 class _RayExecutor:
@@ -263,14 +279,8 @@ class RayHoldTestPool(HoldTestPool):
         self.address, self._ray, self._started = address, ray, False
 
     def __enter__(self) -> "RayHoldTestPool":
-        ray = self._ray
-        if not ray.is_initialized():
-            kwargs = dict(include_dashboard=False, log_to_driver=False, configure_logging=False)
-            if self.address is None:
-                kwargs["num_cpus"] = self.workers
-            ray.init(address=self.address, **kwargs)
-            self._started = True
-        self._ex = _RayExecutor(ray)
+        self._started = init_ray(self._ray, address=self.address, workers=self.workers)
+        self._ex = _RayExecutor(self._ray)
         return self
 
     def close(self) -> None:
