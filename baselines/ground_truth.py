@@ -18,6 +18,7 @@ class GroundTruth(GraspMethod):
 
     name = "gt"
     needs_dataset = True
+    uses_points = False  # its grasps are the dataset's: only code and scale are read
 
     def __init__(self, *, dataset) -> None:
         self.dataset = dataset

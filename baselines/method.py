@@ -55,7 +55,8 @@ class Observation:
         scale: the object's scale; the grasps it returns must carry it.
         points: ``(P, 3)`` float32, the complete object point cloud in the object frame
             at ``scale``, metres (farthest-point samples of the surface, ``P = 4,096`` by
-            default; the same points for every method of a run).
+            default; the same points for every method of a run). Empty, ``(0, 3)``, when
+            no method of the run reads points (all have ``uses_points = False``).
         normals: ``(P, 3)`` float32 outward unit normals at ``points``.
     """
 
@@ -72,6 +73,11 @@ class GraspMethod(abc.ABC):
     name: str = "method"
     #: the constructor takes ``dataset=`` (the evaluated :class:`DexGraspNetDataset`)
     needs_dataset: bool = False
+    #: ``predict`` reads the observations' ``points`` / ``normals``. A method that needs only
+    #: each observation's code and scale (``gt``, ``file:``) sets it False; a run of only
+    #: such methods then skips sampling the clouds (a farthest-point sampling per object in
+    #: the driver, serial however large the cluster).
+    uses_points: bool = True
     #: the options it was built with (set by :func:`baselines.registry.build_method`)
     options: dict[str, Any] = {}
 

@@ -160,6 +160,7 @@ class Predictions(GraspMethod):
 
     name = "file"
     needs_dataset = True
+    uses_points = False  # its grasps are read from files: only code and scale are read
 
     def __init__(self, *, path: str, dataset) -> None:
         self.path = Path(path)

@@ -25,13 +25,18 @@ __all__ = ["observations", "evaluate_object", "object_metrics", "OBSERVATION_POI
 OBSERVATION_POINTS = 4096
 
 
-def observations(code: str, obj, scales, *, n_points: int = OBSERVATION_POINTS, seed: int = 0) -> list[Observation]:
+def observations(code: str, obj, scales, *, n_points: int = OBSERVATION_POINTS, seed: int = 0,
+                 points: bool = True) -> list[Observation]:
     """One :class:`Observation` per distinct valid scale of ``scales`` (in increasing
     order): ``n_points`` farthest-point samples of ``obj``'s surface (seeded), at that
     scale. Scales that are not finite or outside ``[MIN_SCALE, MAX_SCALE]`` get none (a dataset's
-    grasps at such scales are not evaluated; ``bench run`` reports how many)."""
-    pts, normals = obj.surface_points(n_points, seed=seed)
-    pts, normals = pts.to(torch.float32), normals.to(torch.float32)
+    grasps at such scales are not evaluated; ``bench run`` reports how many).
+    ``points=False``: empty ``(0, 3)`` clouds, nothing sampled (no method reads them)."""
+    if points:
+        pts, normals = obj.surface_points(n_points, seed=seed)
+        pts, normals = pts.to(torch.float32), normals.to(torch.float32)
+    else:
+        pts = normals = torch.zeros(0, 3)
     scales = np.asarray(scales, dtype=np.float64).reshape(-1)
     scales = scales[valid_scale_mask(scales)]
     return [Observation(code=code, scale=s, points=pts * s, normals=normals) for s in group_by_scale(scales)]

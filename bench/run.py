@@ -22,7 +22,8 @@ different command is refused (``force=True`` starts over); the three tables appe
 only when every object is done.
 
 The loop: objects go in batches of ``batch_objects``; for each batch the harness
-prepares one observation per (object, scale) (:func:`bench.evaluate.observations`),
+prepares one observation per (object, scale) (:func:`bench.evaluate.observations`; its
+cloud only if some method reads points, :attr:`GraspMethod.uses_points`),
 asks each method for all of the batch's grasps in one :meth:`GraspMethod.predict`
 call, keeps at most ``grasps_per_object`` per observation, queues every object of the
 batch in the pool at once (its workers run the hold test and Q1, objects in parallel),
@@ -184,6 +185,7 @@ def run_benchmark(*, dataset: str, methods: list[MethodSpec], protocol: str = "d
             raise UsageError(f"methods: duplicate labels in {labels}")
         built = _build_methods(methods, ds, stack, inference=inference, gpus=inference_gpus, address=address,
                                workers=workers, log=log)  # fail before work
+        with_points = any(b.uses_points for b in built)  # else no cloud is sampled (gt, file: only)
         codes = ds.codes
         if objects is not None:
             unknown = sorted(set(objects) - set(codes))
@@ -243,7 +245,7 @@ def run_benchmark(*, dataset: str, methods: list[MethodSpec], protocol: str = "d
                             skipped_scales[c] = n_bad
                             log(f"{c}: {n_bad} of the dataset's grasps have a scale that is not finite or outside "
                                 f"[{MIN_SCALE:g}, {MAX_SCALE:g}]; no observation is made at those scales")
-                        obs[c] = observations(c, objs[c], scales, seed=seed)
+                        obs[c] = observations(c, objs[c], scales, seed=seed, points=with_points)
                     flat = [o for c in batch for o in obs[c]]
                     for spec, method in zip(methods, built):
                         if not todo[spec.label]:

@@ -137,3 +137,30 @@ def test_objects_option_selects_codes(fixture_root, tmp_path, capsys):
                    "--out", str(tmp_path / "x")])
         err = capsys.readouterr().err
         assert rc == 2 and needle in err and err.count("\n") == 1, err
+
+
+def test_clouds_are_sampled_only_for_methods_that_read_them(fixture_root, tmp_path, monkeypatch):
+    """gt and file: read only code and scale (``uses_points = False``): a run of only them
+    samples no observation cloud, and its tables equal those of a run that does."""
+    from dgtr.objects.model import ObjectModel
+
+    calls = []
+    real = ObjectModel.surface_points
+
+    def spy(self, n=4096, *, seed=0, **kw):
+        calls.append(seed)
+        return real(self, n, seed=seed, **kw)
+
+    monkeypatch.setattr(ObjectModel, "surface_points", spy)
+    base = ["run", "--dataset", f"dexgraspnet:{fixture_root}", "--max-objects", "1", "--grasps-per-object", "1",
+            "--set", "hold_time=0.2", "--workers", "1", "--timing-objects", "0", "--seed", "5"]
+    assert main([*base, "--methods", "gt", "--out", str(tmp_path / "gt")]) == 0
+    assert 5 not in calls  # the penetration points (their own fixed seed) only
+    with_points = [*base, "--methods", "gt,dgtr", "--method-arg", "dgtr.tta=False", "--out", str(tmp_path / "both")]
+    assert main(with_points) == 0
+    assert 5 in calls  # dgtr reads the cloud
+
+    def rows(path):
+        return [{k: v for k, v in r.items() if k != "sim_seconds"} for r in csv.DictReader(path.open())
+                if r["method"] == "gt"]
+    assert rows(tmp_path / "gt" / "grasps.csv") == rows(tmp_path / "both" / "grasps.csv")

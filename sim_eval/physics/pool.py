@@ -9,12 +9,13 @@
 Each task is one chunk of one object's grasps, and a worker does the whole judge on it
 (:func:`~sim_eval.physics.hold.six_direction_test`: input checks, penetration gate and
 hand depth, squeeze targets, the simulation; then Q1 when asked), so nothing serial is
-left in the parent but pickling: the object goes out as bytes pickled once per object
-(the parent's whole cost per object), and a worker unpickles it once and keeps it (and
-its compiled scenes, its sampled penetration points) in a small cache of recent objects.
+left in the parent but pickling and the object's penetration points (one farthest-point
+sampling, ~0.6 s, made before pickling so that no worker repeats it): the object goes
+out as bytes pickled once per object, and a worker unpickles it once and keeps it (and
+its compiled scenes) in a small cache of recent objects.
 A chunk is ``max(chunk, ceil(B / workers))`` grasps, so one object's grasps are split only
 as far as the workers need (every worker that gets part of an object pays that object's
-own costs: unpickling, penetration points, scene compilation). :meth:`submit` returns at
+own costs: unpickling, scene compilation). :meth:`submit` returns at
 once; submitting several objects before collecting them (:meth:`run_many`, ``bench run``)
 keeps every worker busy across objects. Results equal :func:`six_direction_test`'s, and
 ``q1`` equals :func:`sim_eval.metrics.q1.q1` on the valid grasps with the gate's
@@ -29,7 +30,7 @@ worker (about 370 MB) and the resource tracker alive for ever.
 
 :class:`RayHoldTestPool` is the same pool with Ray tasks instead of local processes
 (``bench run --executor ray``): each object's bytes are put in Ray's object store once,
-each chunk becomes a Ray task running the same :func:`_work` in a Ray worker (which keeps
+its penetration points are sampled by one Ray task (not in the driver), each chunk becomes a Ray task running the same :func:`_work` in a Ray worker (which keeps
 its own caches for its lifetime), and the answers are collected the same way, so the
 results are the same arrays.
 """
@@ -186,9 +187,13 @@ class HoldTestPool:
         while pending:
             yield self.collect(pending.popleft())
 
-    def _send(self, payload: bytes):
-        """What an object's bytes travel as (here: themselves, copied into each task)."""
-        return payload
+    def _payload(self, obj, protocol: Protocol):
+        """What an object travels to its tasks as: here its pickled bytes (copied into each
+        task), with its penetration points sampled first (~0.6 s of farthest-point sampling;
+        cached on ``obj``, so pickled with it): once per object in the parent instead of
+        once per worker and method in the workers."""
+        penetration_points(obj, protocol.penetration_points)
+        return pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
 
     def submit(self, obj, grasps: GraspBatch, *, protocol: Protocol | str | None = None,
                reference: bool = False, q1: bool = False) -> PoolHandle:
@@ -205,9 +210,7 @@ class HoldTestPool:
         futures = []
         if B:
             key, pdict = object_key(obj), protocol.to_dict()
-            # once here, cached on obj and pickled with it, instead of once per worker and object
-            penetration_points(obj, protocol.penetration_points)
-            payload = self._send(pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
+            payload = self._payload(obj, protocol)
             g = grasps.to(device="cpu")  # its own dtype: the input checks see what the method gave
             arrays = {f.name: getattr(g, f.name).detach().numpy() for f in dataclasses.fields(GraspBatch)}
             size = max(self.chunk, math.ceil(B / self.workers))
@@ -230,6 +233,14 @@ class HoldTestPool:
         return result
 
 
+def _with_penetration_points(payload: bytes, n_points: int) -> bytes:
+    """A pickled object -> the same object pickled with its ``n_points`` penetration
+    points sampled (a Ray task: one per object, on the cluster, not in the driver)."""
+    obj = pickle.loads(payload)
+    penetration_points(obj, n_points)
+    return pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+
+
 def init_ray(ray, *, address: str | None, workers: int | None) -> bool:
     """Connect to the cluster at ``address``, or start a local instance of ``workers``
     CPUs (``None``: all cores), unless Ray is already initialised (then it is used as
@@ -248,6 +259,7 @@ class _RayExecutor:
 
     def __init__(self, ray) -> None:
         self._remote = ray.remote(num_cpus=1)(_work)
+        self.prepare = ray.remote(num_cpus=1)(_with_penetration_points)
 
     def submit(self, fn, *args) -> cf.Future:
         assert fn is _work
@@ -289,5 +301,9 @@ class RayHoldTestPool(HoldTestPool):
             self._ray.shutdown()
             self._started = False
 
-    def _send(self, payload: bytes):
-        return self._ray.put(payload)
+    def _payload(self, obj, protocol: Protocol):
+        """One object-store entry per object: its bytes with the penetration points
+        sampled by a Ray task of its own (the chunks' tasks wait for it), so the driver
+        neither samples nor copies the object per task."""
+        raw = self._ray.put(pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
+        return self._ex.prepare.remote(raw, protocol.penetration_points)
