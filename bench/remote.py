@@ -15,7 +15,9 @@ observations and gets the grasps back, on the CPU. Give the method its device as
     ms = method.timed_predict(observations[:1], seed=0)              # timed in the actor
 
 What stays the same: the method's options, its ``describe()`` (so the run's identity and
-its resume do not depend on where inference ran), its grasps for the same device, and
+its resume do not depend on where inference ran, as long as the actor's node has the
+package and its checkpoints at the driver's paths: the description names the checkpoint
+path), its grasps for the same device, and
 ``t_inf_ms``, which is timed inside the actor around the ``predict`` call alone (the
 observations' and grasps' transfer is not counted). Methods that read the evaluated
 dataset (``needs_dataset``: ``gt``) or a file of predictions (``file:``) have nothing to

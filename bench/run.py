@@ -152,7 +152,8 @@ def run_benchmark(*, dataset: str, methods: list[MethodSpec], protocol: str = "d
     ``inference``: ``"driver"`` (every method runs in this process, the default) or
     ``"ray"`` (with ``executor="ray"``: each learned method in a Ray actor asking for
     ``inference_gpus`` GPUs; :mod:`bench.remote`). The run's identity does not depend on
-    it, so a run may be resumed with the other.
+    it (where the actor's node installs the package, and so the shipped checkpoints, at
+    the driver's paths), so a run may be resumed with the other.
     """
     from sim_eval.physics.pool import HoldTestPool, RayHoldTestPool
     from sim_eval.physics.protocol import get_protocol
