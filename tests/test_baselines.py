@@ -153,7 +153,10 @@ def test_ipdf_normalises_and_recovers_a_rotation():
         assert abs(float(mass) - 1) < 0.1, float(mass)
         best = ipdf.grid[ipdf.grid_logits(code).argmax()]
         angle = torch.arccos(((best.T @ R0).trace() - 1).clamp(-2, 2) / 2)
-        assert float(angle) < 0.3, float(angle)
+        # within the toy noise's 0.4 rad (a random mode would be ~2 rad off); the mode of 300
+        # steps moves with the BLAS's rounding: 0.35 rad under MKL_CBWR=AUTO,STRICT (the
+        # project's default), under 0.3 with MKL's default kernels
+        assert float(angle) < 0.4, float(angle)
         samples = ipdf.sample(code, 200, torch.Generator().manual_seed(3))[0]
         angles = torch.arccos(((samples.transpose(1, 2) @ R0).diagonal(dim1=1, dim2=2).sum(-1) - 1).clamp(-2, 2) / 2)
         assert float(angles.median()) < 0.9
