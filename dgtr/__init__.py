@@ -18,7 +18,9 @@ unset                   53 of 192                     35-42 s
 ``COMPATIBLE``          0 of 192                      48-56 s (the full reference: 2x)
 ======================  ===========================  ===================================
 
-``COMPATIBLE`` would also agree across CPU models, but halves MKL's speed on batched
+A fresh clone's CI run (a new venv, this machine) still differed from the reference made
+under ``AUTO,STRICT`` in 1 of 192 rows (2 values of one dgtr grasp): far fewer
+differences, not none. ``COMPATIBLE`` would also agree across CPU models, but halves MKL's speed on batched
 work, so it is not the default; set it yourself for cross-machine comparisons. Other
 CPUs, torch or MuJoCo builds and thread counts may still move a grasp. It must be set
 before MKL's first call: the ``bench`` command imports this package before torch, and
