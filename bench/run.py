@@ -118,7 +118,7 @@ def _build_methods(methods: list[MethodSpec], ds, stack: contextlib.ExitStack, *
             log(f"{m.label}: nothing to infer (it reads grasps); it stays in the driver")
             built.append(build_method(m.spec, m.options, dataset=ds))
             continue
-        if not ray.is_initialized() and init_ray(ray, address=address, workers=workers):
+        if init_ray(ray, address=address, workers=workers):  # False when already initialised
             stack.callback(ray.shutdown)
         have = ray.cluster_resources().get("GPU", 0.0)
         if gpus > have:

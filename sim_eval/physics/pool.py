@@ -59,6 +59,9 @@ __all__ = ["HoldTestPool", "RayHoldTestPool", "PoolHandle"]
 
 #: objects a worker keeps (each with its scenes; a few MB each)
 _KEEP_OBJECTS = 4
+#: prepared objects a Ray pool keeps referenced in the object store (a bench run batch
+#: is 8 objects by default; every method of the batch reuses them)
+_KEEP_PREPARED = 64
 
 
 class _WorkerState:
@@ -289,6 +292,8 @@ class RayHoldTestPool(HoldTestPool):
             raise UsageError('--executor ray: Ray is not installed (pip install "dgtr-bench[ray]")') from None
         super().__init__(workers=workers, chunk=chunk)
         self.address, self._ray, self._started = address, ray, False
+        # (object key, points) -> its prepared bytes' ref: one per object, not per method
+        self._prepared: collections.OrderedDict[tuple, object] = collections.OrderedDict()
 
     def __enter__(self) -> "RayHoldTestPool":
         self._started = init_ray(self._ray, address=self.address, workers=self.workers)
@@ -297,6 +302,7 @@ class RayHoldTestPool(HoldTestPool):
 
     def close(self) -> None:
         self._ex = None
+        self._prepared.clear()
         if self._started:
             self._ray.shutdown()
             self._started = False
@@ -305,5 +311,12 @@ class RayHoldTestPool(HoldTestPool):
         """One object-store entry per object: its bytes with the penetration points
         sampled by a Ray task of its own (the chunks' tasks wait for it), so the driver
         neither samples nor copies the object per task."""
-        raw = self._ray.put(pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
-        return self._ex.prepare.remote(raw, protocol.penetration_points)
+        k = (object_key(obj), protocol.penetration_points)
+        ref = self._prepared.pop(k, None)
+        if ref is None:
+            raw = self._ray.put(pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL))
+            ref = self._ex.prepare.remote(raw, protocol.penetration_points)
+            if len(self._prepared) >= _KEEP_PREPARED:
+                self._prepared.popitem(last=False)
+        self._prepared[k] = ref  # the most recent last
+        return ref
