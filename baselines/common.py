@@ -1,7 +1,11 @@
 """What every learned baseline shares: the object encoder, the grasp vector, the hand losses.
 
-**The encoder** is DGTR's PointNet++ (:class:`dgtr.model.pointnet2.PointNet2Encoder`,
-imported, not copied) in one of two sizes (:data:`ENCODERS`):
+**The method side** (:class:`Baseline`): the one adapter of every learned method
+(:class:`dgtr.learning.adapter.LearnedMethod`), with the baselines' ``n_grasps`` option and
+their shipped checkpoints in ``baselines/weights/<name>``.
+
+**The encoder** is the shared PointNet++ (:class:`dgtr.learning.pointnet2.PointNet2Encoder`,
+DGTR's) in one of two sizes (:data:`ENCODERS`):
 
 - ``"cpu"`` (the default): the shipped DGTR checkpoint's CPU configuration
   (``dgtr/model/configs/mini_cpu.toml``): 1,024 input points, set-abstraction centroids
@@ -30,6 +34,7 @@ the contact-distance term of SMPT.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import torch
 from torch import nn
@@ -37,11 +42,29 @@ from torch import nn
 from dgtr.geometry.rotations import matrix_to_rot6d, rot6d_to_matrix
 from dgtr.grasp import GraspBatch
 from dgtr.hand.joints import clamp_joints, denormalize_joints, normalize_joints
-from dgtr.model.dgtr import mlp  # noqa: F401  (re-exported: the baselines' MLPs are DGTR's)
-from dgtr.model.train import random_rotations  # noqa: F401  (re-exported)
+from dgtr.geometry.rotations import random_rotations  # noqa: F401  (re-exported)
+from dgtr.learning.adapter import LearnedMethod, fit_cloud  # noqa: F401  (fit_cloud re-exported)
+from dgtr.learning.blocks import mlp  # noqa: F401  (re-exported: the baselines' MLPs are DGTR's)
+from dgtr.learning.method import MethodError
 
-__all__ = ["ENCODERS", "ObjectEncoder", "GraspCodec", "GRASP_DIM", "TRANSLATION_RANGE", "hand_losses",
+__all__ = ["Baseline", "WEIGHTS_DIR", "ENCODERS", "ObjectEncoder", "GraspCodec", "GRASP_DIM", "TRANSLATION_RANGE", "hand_losses",
            "contact_distance", "mlp", "random_rotations", "fit_cloud"]
+
+#: where the shipped baseline checkpoints live (baselines/weights/<name>/)
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+
+
+class Baseline(LearnedMethod):
+    """A learned baseline: :class:`LearnedMethod` with ``n_grasps`` (grasps per
+    observation, default 16) and its shipped checkpoint in ``baselines/weights/<name>``."""
+
+    def __init__(self, *, checkpoint: str | Path | None = None, device: str = "cpu", n_grasps: int = 16) -> None:
+        if not isinstance(n_grasps, int) or isinstance(n_grasps, bool) or n_grasps < 1:
+            raise MethodError(f"n_grasps: expected a positive integer, got {n_grasps!r}")
+        self.n_grasps = n_grasps
+        self.shipped_checkpoint = WEIGHTS_DIR / self.name
+        super().__init__(checkpoint=checkpoint, device=device)
+
 
 #: encoder name -> (input points, set-abstraction centroids, k)
 ENCODERS = {"cpu": (1024, (256, 128, 64), (32, 16, 8)), "paper": (4096, (1024, 512, 128), (32, 16, 8)),
@@ -62,7 +85,7 @@ class ObjectEncoder(nn.Module):
 
     def __init__(self, name: str = "cpu", width: int = 256):
         super().__init__()
-        from dgtr.model.pointnet2 import PointNet2Encoder
+        from dgtr.learning.pointnet2 import PointNet2Encoder
 
         if name not in ENCODERS:
             raise ValueError(f"encoder: {name!r}, expected one of {sorted(ENCODERS)}")
@@ -73,16 +96,6 @@ class ObjectEncoder(nn.Module):
     def forward(self, points: torch.Tensor):
         xyz, feats = self.net(points)
         return xyz, feats, feats.max(dim=1).values
-
-
-def fit_cloud(points: torch.Tensor, n: int) -> torch.Tensor:
-    """``(P, 3)`` -> ``(n, 3)``: farthest-point samples when ``P > n`` (deterministic);
-    ``P < n`` raises ``ValueError``."""
-    from dgtr.model.pointnet2 import farthest_point_sample
-
-    if points.ndim != 2 or points.shape[-1] != 3 or len(points) < n or not torch.isfinite(points).all():
-        raise ValueError(f"cloud of shape {tuple(points.shape)}: need ({n}, 3) or more finite points")
-    return points if len(points) == n else points[farthest_point_sample(points[None], n)[0]]
 
 
 class GraspCodec:

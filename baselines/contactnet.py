@@ -31,7 +31,8 @@ import torch
 from torch import nn
 
 from baselines.common import ObjectEncoder, mlp, random_rotations
-from baselines.training import MethodConfig, Recipe
+from baselines.recipe import BaselineRecipe
+from dgtr.learning.config import MethodConfig
 from dgtr.grasp import GraspBatch
 
 __all__ = ["ContactNet", "ContactNetRecipe", "contact_map", "contact_tta", "ContactTTAConfig", "load_contactnet",
@@ -119,15 +120,15 @@ def perturb(t: torch.Tensor, R: torch.Tensor, q: torch.Tensor, loss: ContactNetL
     return t + dt, dR @ R, clamp_joints(q + dq)
 
 
-class ContactNetRecipe(Recipe):
-    name = "contactnet"
+class ContactNetRecipe(BaselineRecipe):
+    checkpoint_name = "contactnet"
     ModelConfig, LossConfig = ContactNetConfig, ContactNetLoss
     train_defaults = dict(steps=600, batch_size=8, grasps_per_object=2)
 
     def build(self, model_config) -> ContactNet:
         return ContactNet(model_config)
 
-    def losses(self, model, batch, config: MethodConfig, hand, generator):
+    def batch_losses(self, model, batch, config: MethodConfig, hand, generator):
         B, K = batch["translation"].shape[:2]
         t, R, q = (batch[k].flatten(0, 1) for k in ("translation", "rotation", "joints"))
         scale = batch["scale"].repeat_interleave(K)
@@ -198,7 +199,7 @@ def contact_tta(net: ContactNet, hand, grasps: GraspBatch, points: torch.Tensor,
 
 def load_contactnet(path: str | Path | None = None, *, device="cpu") -> ContactNet:
     """ContactNet from a checkpoint folder (default: the shipped one)."""
-    from baselines.training import load_method_checkpoint
+    from dgtr.learning.adapter import load_trained
 
-    model, _ = load_method_checkpoint(ContactNetRecipe(), path or SHIPPED_CONTACTNET, device=device)
+    model, _ = load_trained(ContactNetRecipe(), path or SHIPPED_CONTACTNET, device=device)
     return model

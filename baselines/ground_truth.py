@@ -5,7 +5,7 @@ from typing import Sequence
 
 import torch
 
-from baselines.method import GraspMethod, Observation
+from dgtr.learning.method import GraspMethod, Observation
 from dgtr.grasp import GraspBatch, group_by_scale, scale_key
 
 __all__ = ["GroundTruth"]
@@ -16,7 +16,6 @@ class GroundTruth(GraspMethod):
     order and in float64 as stored: float32 rounding of a pose can flip a borderline
     hold. The only method that sees the dataset (``needs_dataset``)."""
 
-    name = "gt"
     needs_dataset = True
     uses_points = False  # its grasps are the dataset's: only code and scale are read
 

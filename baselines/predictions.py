@@ -36,7 +36,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
-from baselines.method import GraspMethod, MethodError, Observation
+from dgtr.learning.method import GraspMethod, MethodError, Observation
 from dgtr.grasp import ROTATION_KEYS, TRANSLATION_KEYS, GraspBatch, GraspValidationError, scale_key
 from dgtr.hand.joints import JOINT_NAMES
 
@@ -158,7 +158,6 @@ def _digest(path: Path) -> str:
 class Predictions(GraspMethod):
     """Grasps read from ``path`` (see the module doc for the layouts)."""
 
-    name = "file"
     needs_dataset = True
     uses_points = False  # its grasps are read from files: only code and scale are read
 

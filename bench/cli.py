@@ -83,7 +83,7 @@ def _inspect_verdict(reports) -> int:
 
 
 def _add_run(p: argparse.ArgumentParser) -> None:
-    from baselines.registry import ENTRY_POINT_GROUP
+    from dgtr.learning.registry import ENTRY_POINT_GROUP
     from dgtr.data.specs import DATASET_SPEC_HELP
 
     p.add_argument("--dataset", required=True, help=DATASET_SPEC_HELP)
@@ -169,7 +169,7 @@ def parse_objects(text: str | None) -> list[str] | None:
 
 
 def _run_run(args: argparse.Namespace) -> int:
-    from baselines.registry import parse_method_specs
+    from dgtr.learning.registry import parse_method_specs
     from bench.run import run_benchmark
     from bench.summary import SUMMARY_COLUMNS
     for name, v in (("--grasps-per-object", args.grasps_per_object), ("--max-objects", args.max_objects),
@@ -197,8 +197,8 @@ def _run_run(args: argparse.Namespace) -> int:
 
 def parse_overrides(items: list[str]) -> dict:
     """``["kp=1000", "cone=pyramidal"]`` -> ``{"kp": 1000, "cone": "pyramidal"}`` (``--set
-    FIELD=VALUE``; values as :func:`baselines.registry.parse_value` reads them)."""
-    from baselines.registry import parse_value
+    FIELD=VALUE``; values as :func:`dgtr.learning.registry.parse_value` reads them)."""
+    from dgtr.learning.registry import parse_value
 
     out = {}
     for item in items:
@@ -517,7 +517,7 @@ def _run_perf(args: argparse.Namespace) -> int:
 
 
 def _run_latency(args: argparse.Namespace) -> int:
-    from baselines.registry import parse_method_specs
+    from dgtr.learning.registry import parse_method_specs
     from bench.latency import method_latency
 
     rows = method_latency(args.dataset, parse_method_specs(args.methods, args.method_args), repeats=args.repeats,
@@ -617,7 +617,7 @@ def _print_bare_step(r: dict) -> float:
 
 
 def _run_perf_all(args: argparse.Namespace) -> int:
-    from baselines.registry import parse_method_specs
+    from dgtr.learning.registry import parse_method_specs
     from bench.latency import method_latency
     from bench.perf import end_to_end
     from dgtr.data.specs import absolute_spec, open_dataset
@@ -661,13 +661,13 @@ def _run_perf_all(args: argparse.Namespace) -> int:
 
 
 def _add_train(p: argparse.ArgumentParser) -> None:
-    p.add_argument("method", choices=["dgtr", *BASELINE_RECIPES],
-                   help="what to train: dgtr (the three DSMT stages, dgtr/model/train.py), or a baseline (one "
-                        "trainer for all, baselines/training.py): contactnet (shared by grasptta and unidexgrasp), "
-                        "ddg, grasptta, unidexgrasp, scenediffuser")
+    p.add_argument("method", metavar="METHOD",
+                   help="what to train: a registered method with a training recipe (dgtr: the three DSMT stages; "
+                        "ddg, grasptta, unidexgrasp, scenediffuser), or a component one of them declares "
+                        "(contactnet: shared by grasptta and unidexgrasp); every one through the same trainer")
     p.add_argument("--config", type=Path, default=None,
-                   help="a TOML file with [model], [train], [loss] sections (default: the built-in defaults, "
-                        "the paper's configuration); dumped to OUT/config.toml")
+                   help="a TOML file with [model], [train], [loss] sections (default: the method's built-in "
+                        "defaults); dumped to OUT/config.toml")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override one config value (repeatable), e.g. --set train.batch_size=8")
     p.add_argument("--out", type=Path, required=True,
@@ -676,19 +676,21 @@ def _add_train(p: argparse.ArgumentParser) -> None:
 
 
 def _run_train(args: argparse.Namespace) -> int:
-    if args.method != "dgtr":
-        return _run_train_baseline(args)
-    from dgtr.model.config import TrainConfig
-    from dgtr.model.train import Trainer
+    from dgtr.learning.config import read_toml
+    from dgtr.learning.registry import get_recipe
+    from dgtr.learning.trainer import Trainer
 
-    cfg = TrainConfig.from_toml(args.config) if args.config else TrainConfig.default()
+    recipe = get_recipe(args.method)
+    cfg = recipe.config_from_dict(read_toml(args.config), where=str(args.config)) if args.config \
+        else recipe.default_config()
     cfg = cfg.override(args.overrides)
     args._resume_hint = f"checkpoints are kept in {args.out}; rerun the same command to resume"
-    trainer = Trainer(cfg, args.out, progress=sys.stderr.isatty(),
+    trainer = Trainer(recipe, cfg, args.out, progress=sys.stderr.isatty(),
                       log=lambda line: print(line, file=sys.stderr, flush=True))
     model = trainer.run()
     if trainer.rank == 0:
-        print(f"wrote {model} (config {args.out / 'config.toml'}, losses {args.out / 'losses.csv'})")
+        print(f"wrote {model} (config {args.out / 'config.toml'}, losses {args.out / 'losses.csv'}; "
+              f"{trainer.seconds:.0f} s of training)")
     if trainer.world > 1:
         import torch.distributed
 
@@ -696,37 +698,8 @@ def _run_train(args: argparse.Namespace) -> int:
     return 0
 
 
-#: bench train's baselines -> their Recipe ("module:Class")
-BASELINE_RECIPES = {"contactnet": "baselines.contactnet:ContactNetRecipe", "ddg": "baselines.ddg:DDGRecipe",
-                    "grasptta": "baselines.grasptta:GraspTTARecipe",
-                    "unidexgrasp": "baselines.unidexgrasp:UniDexGraspRecipe",
-                    "scenediffuser": "baselines.scenediffuser:SceneDiffuserRecipe"}
-
-
-def baseline_recipe(name: str):
-    import importlib
-
-    module, _, cls = BASELINE_RECIPES[name].partition(":")
-    return getattr(importlib.import_module(module), cls)()
-
-
-def _run_train_baseline(args: argparse.Namespace) -> int:
-    from baselines.training import BaselineTrainer, MethodConfig
-
-    recipe = baseline_recipe(args.method)
-    cfg = MethodConfig.from_toml(recipe, args.config) if args.config else recipe.default_config()
-    cfg = cfg.override(recipe, args.overrides)
-    args._resume_hint = f"checkpoints are kept in {args.out}; rerun the same command to resume"
-    trainer = BaselineTrainer(recipe, cfg, args.out, progress=sys.stderr.isatty(),
-                              log=lambda line: print(line, file=sys.stderr, flush=True))
-    model = trainer.run()
-    print(f"wrote {model} (config {args.out / 'config.toml'}, losses {args.out / 'losses.csv'}; "
-          f"{trainer.seconds:.0f} s of training)")
-    return 0
-
-
 def _add_ship(p: argparse.ArgumentParser) -> None:
-    p.add_argument("method", choices=["dgtr", *BASELINE_RECIPES], help="the trained method")
+    p.add_argument("method", metavar="METHOD", help="the trained method (a name bench train takes)")
     p.add_argument("run", type=Path, help="a bench train folder (its model/ holds the final weights)")
     p.add_argument("--out", type=Path, required=True,
                    help="the checkpoint folder to write (config.json, float16 weights.pt, config.toml, losses.csv, "
@@ -737,12 +710,13 @@ def _add_ship(p: argparse.ArgumentParser) -> None:
 
 
 def _run_ship(args: argparse.Namespace) -> int:
-    from dgtr.model.ship import ship
+    from dgtr.learning.registry import get_recipe
+    from dgtr.learning.ship import ship
 
     step = args.step
     if step not in (None, "best"):
         step = positive_int(step)
-    print(f"wrote {ship(args.run, args.out, method=args.method, step=step)}")
+    print(f"wrote {ship(args.run, args.out, method=get_recipe(args.method).name, step=step)}")
     return 0
 
 

@@ -1,7 +1,7 @@
 """Evaluation of one object: observations in, per-grasp metrics out.
 
 - :func:`observations`: the harness's one observation per (object, scale) -- the same
-  farthest-point cloud for every method (:class:`~baselines.method.Observation`).
+  farthest-point cloud for every method (:class:`~dgtr.learning.method.Observation`).
 - :func:`evaluate_object`: the judge and the metrics for one object's grasps: the
   six-direction test (whose start penetration *is* Pen) and Q1, both in the pool's
   workers, and the object's diversity (:func:`object_metrics`).
@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from baselines.method import Observation
+from dgtr.learning.method import Observation
 from dgtr.grasp import GraspBatch, group_by_scale, valid_scale_mask
 from sim_eval.metrics.diversity import diversity_metrics
 from sim_eval.metrics.penetration import pen_cm

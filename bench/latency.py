@@ -20,13 +20,13 @@ __all__ = ["method_latency"]
 
 
 def method_latency(dataset: str, methods, *, repeats: int = 20, warmup: int = 2, points: int = 4096) -> list[dict]:
-    """``methods``: :class:`~baselines.registry.MethodSpec` s -> one row per method:
+    """``methods``: :class:`~dgtr.learning.registry.MethodSpec` s -> one row per method:
     ``label, median_ms, p10_ms, p90_ms, repeats, n_grasps``. ``points``: the observation's
     cloud size (``bench run``: 4,096; the networks' input size, 1,024 for the CPU
     configuration, times the network without the cloud's farthest-point reduction)."""
     import torch
 
-    from baselines.registry import build_method
+    from dgtr.learning.registry import build_method
     from bench.evaluate import observations
     from dgtr.data.specs import open_dataset
 

@@ -33,12 +33,12 @@ from pathlib import Path
 __all__ = ["end_to_end"]
 
 #: run in a fresh interpreter for each (tree, workers); uses only bench.run.run_benchmark
-#: and baselines.registry.parse_method_specs, as every revision since the [harness] tables has
+#: and dgtr.learning.registry.parse_method_specs, as every revision since the [harness] tables has
 _E2E_SCRIPT = r"""
 import json, resource, sys, tempfile, time
 import torch
 torch.set_num_threads(1)
-from baselines.registry import parse_method_specs
+from dgtr.learning.registry import parse_method_specs
 from bench.run import run_benchmark
 root, n, workers = sys.argv[1], int(sys.argv[2]), int(sys.argv[3])
 def children():

@@ -62,7 +62,7 @@ def draw(panels: list[dict], path: Path, *, title: str) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from baselines.registry import build_method, parse_method_specs
+    from dgtr.learning.registry import build_method, parse_method_specs
     from bench.cli import parse_objects, parse_overrides
     from bench.evaluate import observations
     from dgtr.data.specs import open_dataset

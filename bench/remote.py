@@ -32,7 +32,7 @@ from __future__ import annotations
 import contextlib
 from typing import Any, Sequence
 
-from baselines.method import GraspMethod, MethodError, Observation
+from dgtr.learning.method import GraspMethod, MethodError, Observation
 from dgtr.errors import BenchError
 from dgtr.grasp import GraspBatch
 
@@ -41,7 +41,7 @@ __all__ = ["RemoteMethod", "runs_remotely"]
 
 def runs_remotely(spec: str) -> bool:
     """Whether ``--inference ray`` moves ``spec`` to an actor (not ``gt`` or ``file:``)."""
-    from baselines.registry import FILE_PREFIX, get_method_class
+    from dgtr.learning.registry import FILE_PREFIX, get_method_class
 
     return not spec.startswith(FILE_PREFIX) and not get_method_class(spec).needs_dataset
 
@@ -56,7 +56,7 @@ class _MethodActor:
     own error class rather than Ray's wrapper."""
 
     def __init__(self, spec: str, options: dict) -> None:
-        from baselines.registry import build_method
+        from dgtr.learning.registry import build_method
 
         try:
             self.method, self.error = build_method(spec, options), None
@@ -113,7 +113,7 @@ class RemoteMethod(GraspMethod):
 
     Args:
         ray: the imported ``ray`` module, already initialised (``ray.init``).
-        spec, options: as for :func:`baselines.registry.build_method` (no dataset).
+        spec, options: as for :func:`dgtr.learning.registry.build_method` (no dataset).
         gpus: GPUs the actor asks for (``0``: a CPU actor; fractions share a GPU).
     """
 

@@ -50,9 +50,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from baselines.method import GraspMethod, MethodError
+from dgtr.learning.method import GraspMethod, MethodError
 from baselines.predictions import save_prediction
-from baselines.registry import MethodSpec, build_method
+from dgtr.learning.registry import MethodSpec, build_method
 from bench.evaluate import OBSERVATION_POINTS, object_metrics, observations
 from bench.summary import summarise_run, write_summary, write_summary_md
 from bench.journal import RunFolder
@@ -138,7 +138,7 @@ def run_benchmark(*, dataset: str, methods: list[MethodSpec], protocol: str = "d
                   address: str | None = None, inference: str = "driver", inference_gpus: float = 1.0) -> list[dict]:
     """Run the benchmark (see the module doc); returns the summary rows (also written).
 
-    ``methods``: :class:`MethodSpec` s (``baselines.registry.parse_method_specs``).
+    ``methods``: :class:`MethodSpec` s (``dgtr.learning.registry.parse_method_specs``).
     ``grasps_per_object``: keep the first K grasps of each (object, scale).
     ``objects``: only these object codes (e.g. a training run's validation split); every
     code must be in the dataset. ``max_objects`` then keeps the first N of them.

@@ -9,9 +9,9 @@ import math
 import pytest
 import torch
 
-from baselines.checkpoint import save_checkpoint
-from baselines.method import MethodError, MethodUsageError, Observation
-from baselines.registry import build_method
+from dgtr.learning.checkpoint import save_checkpoint
+from dgtr.learning.method import MethodError, MethodUsageError, Observation
+from dgtr.learning.registry import build_method
 from baselines.training import BaselineTrainer
 from bench.cli import BASELINE_RECIPES, baseline_recipe
 from dgtr.data.fixture import make_fixture
@@ -123,7 +123,7 @@ def test_resume_is_exact(fx, tmp_path):
         t.train_step()
     t.save()
     BaselineTrainer(recipe, cfg, tmp_path / "b", progress=False, log=lambda m: None).run()
-    from baselines.checkpoint import load_checkpoint
+    from dgtr.learning.checkpoint import load_checkpoint
 
     _, a = load_checkpoint(tmp_path / "a" / "model", method="grasptta")
     _, b = load_checkpoint(tmp_path / "b" / "model", method="grasptta")

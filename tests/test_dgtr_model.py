@@ -12,8 +12,8 @@ from dgtr.errors import UsageError
 from dgtr.geometry.rotations import quaternion_to_matrix
 from dgtr.hand.joints import joint_limits
 from dgtr.model.dgtr import DGTR, DGTRConfig, build_dgtr
-from dgtr.model.pointnet2 import (GroupingIndices, PointNet2Encoder, SetAbstraction, farthest_point_sample,
-                                  gather_points, knn)
+from dgtr.geometry.sampling import farthest_point_sample
+from dgtr.learning.pointnet2 import GroupingIndices, PointNet2Encoder, SetAbstraction, gather_points, knn
 
 SMALL = dict(n_points=256, sa_centroids=(64, 32, 16), sa_k=(8, 8, 4), n_layers=3, n_queries=5,
              d_model=32, n_heads=4, ffn=32, head_hidden=32, pos_hidden=(16, 32, 32),
@@ -84,7 +84,7 @@ def test_knn_matches_brute_force_sort():
 
 
 def test_knn_chunked_equals_one_shot(monkeypatch):
-    import dgtr.model.pointnet2 as pn
+    import dgtr.learning.pointnet2 as pn
 
     xyz = cloud(B=5, P=64, seed=7, dtype=torch.float64)
     whole = knn(xyz[:, :16], xyz, 5)

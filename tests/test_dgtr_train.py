@@ -169,7 +169,7 @@ def test_torchrun_two_gloo_ranks_equal_one_process(fx, tmp_path):
     import subprocess
     import sys
 
-    from baselines.checkpoint import load_checkpoint
+    from dgtr.learning.checkpoint import load_checkpoint
 
     cfg = tiny(fx, "model.sa_batch_norm=false", "model.dropout=0.0", "train.batch_size=4", "train.val_objects=0")
     cfg.dump_toml(tmp_path / "c.toml")
@@ -214,7 +214,7 @@ def tiny_model(fx, tmp_path_factory):
 def test_bad_clouds_are_reported_per_observation(tiny_model, capsys):
     """A cloud with NaNs, or with fewer points than the first set-abstraction layer
     needs, gets no grasps and one stderr line; the other observations are predicted."""
-    from baselines.method import Observation
+    from dgtr.learning.method import Observation
     from dgtr.model.method import DGTRMethod
 
     m = DGTRMethod(checkpoint=tiny_model, tta=False)
@@ -233,7 +233,7 @@ def test_bad_clouds_are_reported_per_observation(tiny_model, capsys):
 def test_checkpoint_of_another_architecture_is_refused(tiny_model, tmp_path):
     import shutil
 
-    from baselines.method import MethodError
+    from dgtr.learning.method import MethodError
     from dgtr.model.method import DGTRMethod
 
     other = tmp_path / "other"
@@ -274,7 +274,7 @@ def test_dgtr_star_reuses_the_tta_of_the_same_batch(tiny_model):
     """Two labels on one batch (``dgtr`` then ``dgtr_star``) refine it once; the result
     equals a fresh computation (AB-TTA is deterministic)."""
     import dgtr.model.method as method
-    from baselines.method import Observation
+    from dgtr.learning.method import Observation
 
     g = torch.Generator().manual_seed(1)
     pts = (torch.rand(128, 3, generator=g) - 0.5) * 0.1

@@ -104,10 +104,10 @@ def test_an_actors_error_comes_back_as_the_methods_own(fixture_root, tmp_path, c
 
 def test_unwrap_keeps_the_error_class():
     from bench.remote import _unwrap
-    from baselines.method import MethodError, MethodUsageError
+    from dgtr.learning.method import MethodError, MethodUsageError
 
     assert _unwrap(("ok", 3)) == 3
     with pytest.raises(MethodUsageError, match="bad option"):
-        _unwrap(("error", ("baselines.method", "MethodUsageError", "bad option")))
+        _unwrap(("error", ("dgtr.learning.method", "MethodUsageError", "bad option")))
     with pytest.raises(MethodError, match="odd"):  # not a BenchError class: a MethodError
         _unwrap(("error", ("builtins", "SystemExit", "odd")))

@@ -422,7 +422,7 @@ def test_method_output_that_breaks_the_contract(ds, tmp_path, capsys, monkeypatc
     import sys
     import types
 
-    from baselines.method import GraspMethod
+    from dgtr.learning.method import GraspMethod
 
     class Wrong(GraspMethod):
         name = "wrong"

@@ -102,7 +102,7 @@ def test_bad_protocol_value_is_refused(overrides, field):
 
 
 def test_bad_values_from_the_command_line():
-    from baselines.registry import parse_value  # how `bench run --set FIELD=VALUE` reads values
+    from dgtr.learning.registry import parse_value  # how `bench run --set FIELD=VALUE` reads values
 
     for item in ("kp=abc", "multiccd=1", "solref=0.02", "cone=round", "check_every=2.5", "hold_time=1e9"):
         field, _, value = item.partition("=")

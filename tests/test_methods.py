@@ -10,9 +10,9 @@ import textwrap
 import pytest
 import torch
 
-from baselines.checkpoint import CheckpointError, checkpoint_digest, load_checkpoint, save_checkpoint
-from baselines.method import MethodError
-from baselines.registry import build_method, get_method_class, parse_method_specs
+from dgtr.learning.checkpoint import CheckpointError, checkpoint_digest, load_checkpoint, save_checkpoint
+from dgtr.learning.method import MethodError
+from dgtr.learning.registry import build_method, get_method_class, parse_method_specs
 from bench.cli import main
 from dgtr.data.fixture import make_fixture
 
@@ -23,8 +23,8 @@ OUTSIDE = textwrap.dedent('''
 
     import torch
 
-    from baselines.checkpoint import load_checkpoint
-    from baselines.method import GraspMethod
+    from dgtr.learning.checkpoint import load_checkpoint
+    from dgtr.learning.method import GraspMethod
     from dgtr.grasp import GraspBatch
 
 
@@ -96,7 +96,7 @@ def test_outside_method_by_entry_point(outside, monkeypatch):
     (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: ring-method\nVersion: 0.1\n")
     (dist / "entry_points.txt").write_text("[dgtr_bench.methods]\nring = ring_method:RingMethod\n"
                                            "gt = ring_method:RingMethod\n")
-    from baselines.registry import available_methods
+    from dgtr.learning.registry import available_methods
 
     assert "ring" in available_methods()
     m = build_method("ring", dict(checkpoint=str(ckpt)))

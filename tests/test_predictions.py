@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from baselines.method import MethodError, Observation
+from dgtr.learning.method import MethodError, Observation
 from baselines.predictions import Predictions, load_predictions, save_prediction
-from baselines.registry import build_method, parse_method_specs
+from dgtr.learning.registry import build_method, parse_method_specs
 from bench.cli import main
 from dgtr.data.dexgraspnet import DexGraspNetDataset, write_grasps
 from dgtr.data.specs import open_dataset

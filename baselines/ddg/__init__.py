@@ -35,9 +35,9 @@ import dataclasses
 import torch
 from torch import nn
 
-from baselines.common import GraspCodec, ObjectEncoder, hand_losses, mlp
-from baselines.learned import LearnedBaseline
-from baselines.training import MethodConfig, Recipe
+from baselines.common import Baseline, GraspCodec, ObjectEncoder, hand_losses, mlp
+from baselines.recipe import BaselineRecipe
+from dgtr.learning.config import MethodConfig
 from dgtr.grasp import GraspBatch
 
 __all__ = ["DDG", "DDGRecipe", "DDGMethod"]
@@ -90,15 +90,14 @@ def force_closure_terms(hand, T: torch.Tensor, points: torch.Tensor, normals: to
     return force_closure_energy(x, n), (x - p).norm(dim=-1).sum(-1)
 
 
-class DDGRecipe(Recipe):
-    name = "ddg"
+class DDGRecipe(BaselineRecipe):
     ModelConfig, LossConfig = DDGConfig, DDGLoss
     train_defaults = dict(steps=600, batch_size=16, grasps_per_object=1)
 
     def build(self, model_config) -> DDG:
         return DDG(model_config)
 
-    def losses(self, model, batch, config: MethodConfig, hand, generator):
+    def batch_losses(self, model, batch, config: MethodConfig, hand, generator):
         w = config.loss
         x = model(batch["points"])  # (B, 31)
         # the nearest ground-truth grasp of each object, in the grasp vector
@@ -123,11 +122,11 @@ class DDGRecipe(Recipe):
         return terms
 
 
-class DDGMethod(LearnedBaseline):
+class DDGMethod(Baseline):
     """DDG (see the module doc). Options: ``checkpoint``, ``device``, ``n_grasps``
     (default 1: one grasp by design)."""
 
-    name, recipe = "ddg", DDGRecipe()
+    recipe = DDGRecipe()
 
     def __init__(self, *, checkpoint=None, device: str = "cpu", n_grasps: int = 1) -> None:
         super().__init__(checkpoint=checkpoint, device=device, n_grasps=n_grasps)

@@ -30,9 +30,10 @@ import dataclasses
 import torch
 from torch import nn
 
-from baselines.common import GraspCodec, ObjectEncoder, hand_losses, mlp
-from baselines.learned import LearnedBaseline
-from baselines.training import MethodConfig, Recipe
+from baselines.common import Baseline, GraspCodec, ObjectEncoder, hand_losses, mlp
+from baselines.contactnet import ContactNetRecipe
+from baselines.recipe import BaselineRecipe
+from dgtr.learning.config import MethodConfig
 from dgtr.grasp import GraspBatch
 
 __all__ = ["GraspCVAE", "GraspTTARecipe", "GraspTTAMethod"]
@@ -84,15 +85,14 @@ class GraspCVAE(nn.Module):
         return self.decode(code, z)
 
 
-class GraspTTARecipe(Recipe):
-    name = "grasptta"
+class GraspTTARecipe(BaselineRecipe):
     ModelConfig, LossConfig = GraspCVAEConfig, GraspCVAELoss
     train_defaults = dict(steps=800, batch_size=8, grasps_per_object=4)
 
     def build(self, model_config) -> GraspCVAE:
         return GraspCVAE(model_config)
 
-    def losses(self, model, batch, config: MethodConfig, hand, generator):
+    def batch_losses(self, model, batch, config: MethodConfig, hand, generator):
         w = config.loss
         B, K = batch["translation"].shape[:2]
         x = GraspCodec.encode(batch["translation"], batch["rotation"], batch["joints"])  # (B, K, 31)
@@ -109,12 +109,14 @@ class GraspTTARecipe(Recipe):
         return terms
 
 
-class GraspTTAMethod(LearnedBaseline):
+class GraspTTAMethod(Baseline):
     """GraspTTA (see the module doc). Options: ``checkpoint``, ``device``, ``n_grasps``,
     ``tta`` (default ``True``), ``contactnet`` (a ContactNet checkpoint; default the
     shipped one), ``tta_steps`` (default 100)."""
 
-    name, recipe = "grasptta", GraspTTARecipe()
+    recipe = GraspTTARecipe()
+    #: the ContactNet its test-time adaptation runs on: ``bench train contactnet``
+    components = (ContactNetRecipe(),)
 
     def __init__(self, *, checkpoint=None, device: str = "cpu", n_grasps: int = 16, tta: bool = True,
                  contactnet=None, tta_steps: int = 100) -> None:

@@ -31,9 +31,9 @@ import dataclasses
 import torch
 from torch import nn
 
-from baselines.common import GraspCodec, ObjectEncoder, hand_losses, mlp, timestep_embedding
-from baselines.learned import LearnedBaseline
-from baselines.training import MethodConfig, Recipe
+from baselines.common import Baseline, GraspCodec, ObjectEncoder, hand_losses, mlp, timestep_embedding
+from baselines.recipe import BaselineRecipe
+from dgtr.learning.config import MethodConfig
 from dgtr.grasp import GraspBatch
 
 __all__ = ["Denoiser", "SceneDiffuserRecipe", "SceneDiffuserMethod", "make_scheduler", "ddpm_sample"]
@@ -101,15 +101,14 @@ class SceneDiffuserModel(nn.Module):
         return self.denoiser(x_t, t, memory)
 
 
-class SceneDiffuserRecipe(Recipe):
-    name = "scenediffuser"
+class SceneDiffuserRecipe(BaselineRecipe):
     ModelConfig, LossConfig = SceneDiffuserConfig, SceneDiffuserLoss
     train_defaults = dict(steps=600, batch_size=8, grasps_per_object=8)
 
     def build(self, model_config) -> SceneDiffuserModel:
         return SceneDiffuserModel(model_config)
 
-    def losses(self, model, batch, config: MethodConfig, hand, generator):
+    def batch_losses(self, model, batch, config: MethodConfig, hand, generator):
         sched = _scheduler(config.model.timesteps)
         x0 = GraspCodec.encode(batch["translation"], batch["rotation"], batch["joints"]).clamp(-1, 1)  # (B, K, 31)
         B, K, _ = x0.shape
@@ -143,11 +142,11 @@ def ddpm_sample(eps_fn, shape, timesteps: int, generator=None, guide=None) -> to
     return x
 
 
-class SceneDiffuserMethod(LearnedBaseline):
+class SceneDiffuserMethod(Baseline):
     """SceneDiffuser (see the module doc). Options: ``checkpoint``, ``device``, ``n_grasps``,
     ``guidance`` (default 0.0: plain DDPM sampling)."""
 
-    name, recipe = "scenediffuser", SceneDiffuserRecipe()
+    recipe = SceneDiffuserRecipe()
 
     def __init__(self, *, checkpoint=None, device: str = "cpu", n_grasps: int = 16, guidance: float = 0.0) -> None:
         super().__init__(checkpoint=checkpoint, device=device, n_grasps=n_grasps)

@@ -39,9 +39,10 @@ import math
 import torch
 from torch import nn
 
-from baselines.common import TRANSLATION_RANGE, ObjectEncoder, mlp, random_rotations
-from baselines.learned import LearnedBaseline
-from baselines.training import MethodConfig, Recipe
+from baselines.common import Baseline, TRANSLATION_RANGE, ObjectEncoder, mlp, random_rotations
+from baselines.contactnet import ContactNetRecipe
+from baselines.recipe import BaselineRecipe
+from dgtr.learning.config import MethodConfig
 from dgtr.grasp import GraspBatch
 from dgtr.hand.joints import clamp_joints, denormalize_joints, normalize_joints
 
@@ -171,15 +172,14 @@ class UniDexGraspModel(nn.Module):
         return t, R[:, None].expand(-1, n, -1, -1), q
 
 
-class UniDexGraspRecipe(Recipe):
-    name = "unidexgrasp"
+class UniDexGraspRecipe(BaselineRecipe):
     ModelConfig, LossConfig = UniDexGraspConfig, UniDexGraspLoss
     train_defaults = dict(steps=400, batch_size=8, grasps_per_object=2)
 
     def build(self, model_config) -> UniDexGraspModel:
         return UniDexGraspModel(model_config)
 
-    def losses(self, model, batch, config: MethodConfig, hand, generator):
+    def batch_losses(self, model, batch, config: MethodConfig, hand, generator):
         w = config.loss
         B, K = batch["translation"].shape[:2]
         R = batch["rotation"]  # (B, K, 3, 3)
@@ -193,12 +193,14 @@ class UniDexGraspRecipe(Recipe):
         return dict(loss=w.ipdf * ipdf + w.flow * nll, ipdf=ipdf, flow_nll=nll)
 
 
-class UniDexGraspMethod(LearnedBaseline):
+class UniDexGraspMethod(Baseline):
     """UniDexGrasp (see the module doc). Options: ``checkpoint``, ``device``, ``n_grasps``,
     ``passes`` (default 1; must divide ``n_grasps``), ``tta`` (default ``True``: ContactNet
     test-time adaptation), ``contactnet``, ``tta_steps`` (default 100)."""
 
-    name, recipe = "unidexgrasp", UniDexGraspRecipe()
+    recipe = UniDexGraspRecipe()
+    #: the ContactNet its test-time adaptation runs on: ``bench train contactnet``
+    components = (ContactNetRecipe(),)
 
     def __init__(self, *, checkpoint=None, device: str = "cpu", n_grasps: int = 16, passes: int = 1,
                  tta: bool = True, contactnet=None, tta_steps: int = 100) -> None:

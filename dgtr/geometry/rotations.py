@@ -19,6 +19,7 @@ from __future__ import annotations
 import torch
 
 __all__ = [
+    "random_rotations",
     "quaternion_to_matrix",
     "matrix_to_quaternion",
     "axis_angle_to_matrix",
@@ -173,3 +174,12 @@ def rot6d_to_matrix(d6: torch.Tensor) -> torch.Tensor:
 def matrix_to_rot6d(R: torch.Tensor) -> torch.Tensor:
     """``(..., 3, 3)`` -> ``(..., 6)``: columns 0 and 1, concatenated."""
     return torch.cat([R[..., :, 0], R[..., :, 1]], dim=-1)
+
+
+def random_rotations(n: int, generator: torch.Generator | None = None, *, dtype=torch.float64,
+                     device=None) -> torch.Tensor:
+    """``(n, 3, 3)`` Haar-uniform random rotations (normalised Gaussian quaternions), drawn
+    in float64 from ``generator`` and then cast to ``dtype`` on ``device`` (so a seed gives
+    the same rotations whatever the dtype asked for)."""
+    q = torch.randn(n, 4, generator=generator, dtype=torch.float64)
+    return quaternion_to_matrix(q / q.norm(dim=-1, keepdim=True)).to(dtype=dtype, device=device)

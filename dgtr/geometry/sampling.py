@@ -1,11 +1,19 @@
-"""Point sampling: farthest-point sampling and area-weighted surface samples."""
+"""Point sampling: farthest-point sampling and area-weighted surface samples.
+
+Two farthest-point kernels, one greedy rule: :func:`farthest_point_sample` is batched
+torch (``(B, P, 3)`` on any device, first sample index 0; PointNet++'s centroids and the
+methods' cloud reduction), :func:`farthest_point_sampling` is one float64 cloud on the CPU
+with a seeded first index and a spatial cull (the datasets' observation clouds, 32k
+surface points -> 4k). Their arithmetic differs in rounding, so each keeps the numbers of
+the clouds and checkpoints made with it.
+"""
 from __future__ import annotations
 
 import numpy as np
 import torch
 import trimesh
 
-__all__ = ["farthest_point_sampling", "farthest_point_sampling_reference", "sample_surface"]
+__all__ = ["farthest_point_sample", "farthest_point_sampling", "farthest_point_sampling_reference", "sample_surface"]
 
 
 def farthest_point_sampling(points: torch.Tensor | np.ndarray, k: int, *, start: int | None = None,
@@ -135,3 +143,37 @@ def sample_surface(mesh: trimesh.Trimesh, n: int, *, seed: int = 0) -> tuple[np.
     t = tri[face]
     pts = t[:, 0] + u[:, None] * (t[:, 1] - t[:, 0]) + v[:, None] * (t[:, 2] - t[:, 0])
     return pts, face
+
+
+def farthest_point_sample(xyz: torch.Tensor, n: int) -> torch.Tensor:
+    """Greedy farthest point sampling, deterministic: the first sample is index 0, each next
+    one is the point farthest (Euclidean) from those chosen so far (ties: the lowest index).
+
+    Args:
+        xyz: ``(B, P, 3)``.
+        n: samples per cloud, ``1 <= n <= P``.
+    Returns:
+        ``(B, n)`` long indices into ``P``, distinct unless a cloud has fewer than ``n``
+        distinct points.
+    """
+    if xyz.ndim != 3 or xyz.shape[-1] != 3:
+        raise ValueError(f"xyz: expected shape (B, P, 3), got {tuple(xyz.shape)}")
+    B, P, _ = xyz.shape
+    if not 1 <= n <= P:
+        raise ValueError(f"farthest_point_sample: n = {n} samples from clouds of P = {P} points")
+    with torch.no_grad():
+        coords = xyz.detach().transpose(1, 2).contiguous()  # (B, 3, P): each coordinate contiguous
+        rows = torch.arange(B, device=xyz.device)
+        idx = torch.zeros(B, n, dtype=torch.long, device=xyz.device)
+        nearest = torch.full((B, P), float("inf"), dtype=xyz.dtype, device=xyz.device)  # (B, P) sq. distance to the set
+        d = torch.empty_like(nearest)  # (B, P) scratch
+        diff = torch.empty_like(coords)  # (B, 3, P) scratch: no allocation per step
+        last = coords[:, :, 0:1]  # (B, 3, 1)
+        for i in range(1, n):
+            torch.sub(coords, last, out=diff).square_()
+            torch.sum(diff, dim=1, out=d)  # (B, P) squared distance to the last sample
+            torch.minimum(nearest, d, out=nearest)
+            nxt = nearest.argmax(dim=1)  # (B,)
+            idx[:, i] = nxt
+            last = coords[rows, :, nxt].unsqueeze(-1)  # (B, 3, 1)
+    return idx

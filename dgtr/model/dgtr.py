@@ -31,10 +31,11 @@ from dgtr.errors import UsageError
 from dgtr.geometry.rotations import quaternion_to_matrix, rot6d_to_matrix
 from dgtr.grasp import GraspBatch
 from dgtr.hand.joints import NUM_JOINTS, joint_limits
-from dgtr.model.pointnet2 import GroupingIndices, PointNet2Encoder
+from dgtr.learning.blocks import mlp
+from dgtr.learning.pointnet2 import GroupingIndices, PointNet2Encoder
 from dgtr.model.transformer import TransformerDecoder
 
-__all__ = ["DGTRConfig", "DGTR", "build_dgtr", "ROTATION_DIMS", "mlp"]
+__all__ = ["DGTRConfig", "DGTR", "build_dgtr", "ROTATION_DIMS"]
 
 #: rotation representation -> the rotation head's output width
 ROTATION_DIMS = {"quat": 4, "6d": 6}
@@ -106,20 +107,6 @@ class DGTRConfig:
 
 def _listify(v):
     return [_listify(x) for x in v] if isinstance(v, (tuple, list)) else v
-
-
-def mlp(widths: list[int], *, final_activation: bool = False) -> nn.Sequential:
-    """``Linear`` layers between consecutive ``widths``, ReLU between them, and after the
-    last one too when ``final_activation`` (a ReLU has no parameters, so the flag does not
-    change the ``state_dict`` keys)."""
-    layers: list[nn.Module] = []
-    for i, (a, b) in enumerate(zip(widths[:-1], widths[1:])):
-        if i:
-            layers.append(nn.ReLU(inplace=True))
-        layers.append(nn.Linear(a, b))
-    if final_activation:
-        layers.append(nn.ReLU(inplace=True))
-    return nn.Sequential(*layers)
 
 
 class DGTR(nn.Module):

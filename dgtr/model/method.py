@@ -1,4 +1,4 @@
-"""``dgtr``: DGTR as a :class:`~baselines.method.GraspMethod` for ``bench run``.
+"""``dgtr``: DGTR as a :class:`~dgtr.learning.method.GraspMethod` for ``bench run``.
 
     bench run --dataset mini:test --methods gt,dgtr
     bench run ... --methods raw=dgtr,tta=dgtr,star=dgtr --method-arg raw.tta=False --method-arg star.top_k=4
@@ -24,14 +24,15 @@ farthest-point sampling (deterministic).
 from __future__ import annotations
 
 import contextlib
-import sys
 from pathlib import Path
 from typing import Sequence
 
 import torch
 
-from baselines.method import GraspMethod, MethodError, Observation
 from dgtr.grasp import GraspBatch
+from dgtr.learning.adapter import LearnedMethod, load_trained
+from dgtr.learning.method import MethodError, Observation
+from dgtr.model.dsmt import DSMT
 
 __all__ = ["DGTRMethod", "SHIPPED_CHECKPOINT", "load_dgtr"]
 
@@ -41,27 +42,16 @@ SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "weights" / "dgtr_mini"
 
 def load_dgtr(path: str | Path, *, device: str | torch.device = "cpu"):
     """``(model, TrainConfig)`` from a checkpoint folder (training or shipped)."""
-    from baselines.checkpoint import load_checkpoint
-    from dgtr.model.config import TrainConfig
-    from dgtr.model.dgtr import build_dgtr
+    from dgtr.learning.registry import get_recipe
 
-    config, state = load_checkpoint(path, method="dgtr", map_location=device)
-    cfg = TrainConfig.from_dict(config, where=f"{path}/config.json")
-    model = build_dgtr(cfg.model)
-    weights = {k[6:] if k.startswith("model.") else k: v for k, v in state.items()
-               if not k.startswith(("optim.", "matching."))}
-    try:
-        model.load_state_dict(weights)
-    except RuntimeError as e:  # another architecture: name the first mismatch
-        first = str(e).strip().splitlines()
-        raise MethodError(f"{path}: weights do not fit the configured DGTR ({' '.join(first[:2])[:300]})") from None
-    return model.to(device).eval(), cfg
+    return load_trained(get_recipe("dgtr"), path, device=device)
 
 
-class DGTRMethod(GraspMethod):
+class DGTRMethod(LearnedMethod):
     """DGTR (+ AB-TTA, + DGTR* top-k); see the module doc."""
 
-    name = "dgtr"
+    recipe = DSMT()
+    shipped_checkpoint = SHIPPED_CHECKPOINT
 
     def __init__(self, *, checkpoint: str | Path | None = None, tta: bool = True, top_k: int | None = None,
                  device: str = "cpu", **tta_fields) -> None:
@@ -73,26 +63,22 @@ class DGTRMethod(GraspMethod):
         known = {f"tta_{f.name}": f.name for f in dataclasses.fields(TTAConfig)}
         unknown = sorted(set(tta_fields) - set(known))
         if unknown:
-            raise MethodError(f"dgtr: unknown option(s) {unknown}; the options are checkpoint, tta, top_k, device "
-                              f"and {', '.join(sorted(known))}")
+            raise MethodError(f"{self.name}: unknown option(s) {unknown}; the options are checkpoint, tta, top_k, "
+                              f"device and {', '.join(sorted(known))}")
         try:
             self.tta_config = TTAConfig(**{known[k]: v for k, v in tta_fields.items()})
         except (TypeError, ValueError) as e:
-            raise MethodError(f"dgtr: {e}") from None
-
-        self.checkpoint = Path(checkpoint) if checkpoint is not None else SHIPPED_CHECKPOINT
-        if not (self.checkpoint / "weights.pt").is_file():
-            raise MethodError(f"{self.checkpoint}: no DGTR checkpoint (train one with `bench train dgtr`)")
+            raise MethodError(f"{self.name}: {e}") from None
         if top_k is not None and (not isinstance(top_k, int) or top_k < 1):
             raise MethodError(f"top_k: expected a positive integer or None, got {top_k!r}")
-        self.device = torch.device(device)
-        self.model, self.config = load_dgtr(self.checkpoint, device=self.device)
-        from baselines.checkpoint import checkpoint_digest
-
-        self.checkpoint_sha256 = checkpoint_digest(self.checkpoint)  # once: describe() and the TTA cache key
+        super().__init__(checkpoint=checkpoint, device=device)
         self.tta, self.top_k = bool(tta), top_k
         self._use_cache = True
         self.hand = HandModel(n_surface_points=1024).to(device=self.device)
+
+    @property
+    def n_points(self) -> int:
+        return self.config.model.n_points
 
     @contextlib.contextmanager
     def uncached(self):
@@ -103,59 +89,31 @@ class DGTRMethod(GraspMethod):
         finally:
             self._use_cache = before
 
-    def describe(self) -> dict:
-        d = super().describe()
-        d.update(checkpoint=str(self.checkpoint), checkpoint_sha256=self.checkpoint_sha256)
-        return d
-
-    def _cloud(self, o: Observation) -> torch.Tensor | None:
-        from dgtr.model.pointnet2 import farthest_point_sample
-
-        pts = o.points.to(self.device, torch.float32)
-        need = self.config.model.n_points
-        if pts.ndim != 2 or pts.shape[-1] != 3 or not torch.isfinite(pts).all() or len(pts) < need:
-            why = ("non-finite points" if pts.ndim == 2 and pts.shape[-1] == 3 and not torch.isfinite(pts).all()
-                   else f"{tuple(pts.shape)} points, the network needs ({need}, 3)")
-            print(f"dgtr: {o.code} at scale {o.scale:g}: unusable cloud ({why}); no grasps", file=sys.stderr)
-            return None
-        if len(pts) > need:
-            pts = pts[farthest_point_sample(pts[None], need)[0]]
-        return pts
-
-    @torch.no_grad()
-    def _raw(self, clouds: torch.Tensor, scales: list[float]) -> list[GraspBatch]:
-        return self.model.predict_grasps(clouds, torch.tensor(scales, dtype=torch.float32, device=self.device))
-
-    def _tta_key(self, observations: Sequence[Observation], ok: list[int], seed: int) -> tuple:
+    def _tta_key(self, observations: Sequence[Observation], seed: int) -> tuple:
         import hashlib
 
         h = hashlib.sha256()
-        for i in ok:
-            o = observations[i]
+        for o in observations:
             h.update(f"{o.code}|{o.scale!r}|".encode())
             h.update(o.points.detach().cpu().contiguous().numpy().tobytes())
         return (self.checkpoint_sha256, repr(self.tta_config), str(self.device), seed, h.hexdigest())
 
-    def predict(self, observations: Sequence[Observation], *, seed: int) -> list[GraspBatch]:
+    def sample(self, clouds: torch.Tensor, scales: list[float], observations: list[Observation],
+               generator: torch.Generator) -> list[GraspBatch]:
         from dgtr.model.selection import select_top_k
         from dgtr.model.tta import ab_tta
 
-        torch.manual_seed(seed)
-        clouds = [self._cloud(o) for o in observations]
-        ok = [i for i, c in enumerate(clouds) if c is not None]
-        out: list[GraspBatch] = [GraspBatch.empty() for _ in observations]
-        if not ok:
-            return out
-        preds = self._raw(torch.stack([clouds[i] for i in ok]), [observations[i].scale for i in ok])
+        preds = self.model.predict_grasps(clouds, torch.tensor(scales, dtype=torch.float32, device=self.device))
         grasps = GraspBatch.cat(preds)
         owner = torch.cat([torch.full((len(p),), j, dtype=torch.long) for j, p in enumerate(preds)])
-        full = [observations[i].points.to(self.device, torch.float32) for i in ok]
+        full = [o.points.to(self.device, torch.float32) for o in observations]
         per_grasp = torch.stack(full)[owner.to(self.device)]  # (G, P, 3): clouds of one size (the run's)
         if self.tta:
-            key = self._tta_key(observations, ok, seed)
+            key = self._tta_key(observations, generator.initial_seed())  # predict()'s seed
             cached = _TTA_CACHE.get(key) if self._use_cache else None
             if cached is None:
-                grasps = ab_tta(self.hand, grasps, per_grasp, self.tta_config)
+                with torch.enable_grad():
+                    grasps = ab_tta(self.hand, grasps, per_grasp, self.tta_config)
                 if self._use_cache:
                     _TTA_CACHE.clear()  # one entry: a run asks for the same batch under two labels in a row
                     _TTA_CACHE[key] = grasps
@@ -163,15 +121,12 @@ class DGTRMethod(GraspMethod):
                 grasps = cached
         keep = torch.arange(len(grasps))
         if self.top_k is not None:
-            keep = select_top_k(self.hand, grasps, per_grasp, owner, k=self.top_k)
-        for j, i in enumerate(ok):
-            idx = keep[owner[keep] == j]
-            out[i] = grasps[idx].to(device="cpu")
-        return out
+            with torch.enable_grad():
+                keep = select_top_k(self.hand, grasps, per_grasp, owner, k=self.top_k)
+        return [grasps[keep[owner[keep] == j]] for j in range(len(observations))]
 
 
 #: the last AB-TTA result, keyed by everything it depends on (:meth:`DGTRMethod._tta_key`):
 #: ``dgtr`` and ``dgtr_star=dgtr --method-arg dgtr_star.top_k=4`` in one run refine the same
 #: batch once (AB-TTA is deterministic; the cache changes no number)
 _TTA_CACHE: dict[tuple, GraspBatch] = {}
-

@@ -5,7 +5,7 @@
         --benchmark-columns=min,median,iqr,rounds --benchmark-group-by=group
 
 or, on a machine shared with other work, every cell in turn (the table of
-:mod:`dgtr.model.pointnet2`)::
+:mod:`dgtr.learning.pointnet2`)::
 
     python tests/benchmarks/test_perf_dgtr.py 5     # 5 rounds
 
@@ -30,7 +30,7 @@ import time
 import pytest
 import torch
 
-import dgtr.model.pointnet2 as pointnet2
+import dgtr.learning.pointnet2 as pointnet2
 from dgtr.model.dgtr import DGTRConfig, build_dgtr
 
 SETTINGS = {"a": (4096, (1024, 512, 128)), "b": (2048, (512, 256, 128)), "c": (1024, (256, 128, 64))}

@@ -1,21 +1,24 @@
 """The method registry: every grasp generator (DGTR, baselines, the dataset's own
-grasps, a user's own) is a :class:`~baselines.method.GraspMethod` found by name.
+grasps, a user's own) is a :class:`~dgtr.learning.method.GraspMethod` found by name.
 
-Three ways in, looked up in this order:
+A method's name is written once, where it is registered; the class, its training recipe
+(``bench train NAME``), its checkpoints' method name and its shipped weights all take it
+from there. Three ways in, looked up in this order:
 
-1. Built in: ``@register("name")`` on the class, or ``register_lazy("name",
+1. In-process: ``@register("name")`` on the class, or ``register_lazy("name",
    "module:Class")`` so heavy dependencies load only when the method is used.
 2. Installed packages: an entry point in the group :data:`ENTRY_POINT_GROUP`
-   (``dgtr_bench.methods``), e.g. in the package's ``pyproject.toml``::
+   (``dgtr_bench.methods``). This project's own methods are registered that way, in its
+   ``pyproject.toml``; a package of yours does the same::
 
        [project.entry-points."dgtr_bench.methods"]
        mymethod = "my_package.grasping:MyMethod"
 
-   A name that collides with a built-in one (with another target) is an error.
+   A name that collides with an in-process one (with another target) is an error.
 3. Anything importable: the spec ``module:Class`` itself (``--methods my.module:MyMethod``).
 
-And ``file:PATH``: grasps predicted by any other code, read from a file or folder
-(:mod:`baselines.predictions`; default label ``file-<stem of PATH>``).
+And ``file:PATH``: grasps predicted by any other code, read from a file or folder (the
+method registered as ``file``; default label ``file-<stem of PATH>``).
 
 An unknown name raises with close matches and the full list.
 
@@ -36,14 +39,16 @@ import re
 from pathlib import PurePath
 from typing import NamedTuple
 
-from baselines.method import GraspMethod, MethodError, MethodUsageError
+from dgtr.learning.method import GraspMethod, MethodError, MethodUsageError
 from dgtr.errors import BenchError
 
 __all__ = ["register", "register_lazy", "get_method_class", "build_method", "available_methods",
-           "parse_method_specs", "parse_value", "MethodSpec", "ENTRY_POINT_GROUP"]
+           "parse_method_specs", "parse_value", "MethodSpec", "ENTRY_POINT_GROUP", "get_recipe", "trainable_methods",
+           "name_of"]
 
 ENTRY_POINT_GROUP = "dgtr_bench.methods"
-FILE_PREFIX = "file:"  # file:PATH, predictions written elsewhere (baselines.predictions)
+FILE_PREFIX = "file:"  # file:PATH, predictions written elsewhere (the method registered as "file")
+FILE_METHOD = "file"
 _LABEL = re.compile(r"^[A-Za-z_][A-Za-z0-9_.\-]*$")
 
 _REGISTRY: dict[str, type[GraspMethod] | str] = {}
@@ -83,8 +88,17 @@ def _entry_points() -> dict[str, str]:
 
 
 def available_methods() -> list[str]:
-    """Built-in and installed method names."""
-    return sorted(set(_REGISTRY) | set(_entry_points()))
+    """Registered and installed method names (``file`` shown as ``file:PATH``)."""
+    return sorted({FILE_PREFIX + "PATH" if n == FILE_METHOD else n for n in set(_REGISTRY) | set(_entry_points())})
+
+
+def name_of(cls: type) -> str:
+    """The name ``cls`` is registered under (the first in sorted order), else ``"method"``."""
+    target = _target(cls)
+    for name, entry in sorted({**_entry_points(), **_REGISTRY}.items()):
+        if entry is cls or _target(entry) == target:
+            return name
+    return "method"
 
 
 def _import(target: str, what: str) -> type[GraspMethod]:
@@ -109,11 +123,9 @@ def _target(entry) -> str:
 
 def get_method_class(spec: str) -> type[GraspMethod]:
     """The class for a registered name, an entry point's name, ``file:PATH``
-    (:class:`baselines.predictions.Predictions`) or ``module:Class``."""
+    (the method registered as ``file``) or ``module:Class``."""
     if spec.startswith(FILE_PREFIX):
-        from baselines.predictions import Predictions
-
-        return Predictions
+        spec = FILE_METHOD
     if ":" in spec:
         return _import(spec, f"method {spec!r}")
     entry = _REGISTRY.get(spec)
@@ -132,7 +144,37 @@ def get_method_class(spec: str) -> type[GraspMethod]:
         entry = _import(entry, f"method {spec!r}")
         if spec in _REGISTRY:
             _REGISTRY[spec] = entry
+    if "name" not in entry.__dict__:
+        entry.name = spec
     return entry
+
+
+def get_recipe(name: str):
+    """The training recipe ``bench train NAME`` runs: the recipe of the method registered
+    as ``name``, or a component recipe one of them declares (``components``, e.g. the
+    ContactNet that GraspTTA and UniDexGrasp share). Raises with the trainable names."""
+    trainable = trainable_methods()
+    if name not in trainable:
+        close = difflib.get_close_matches(name, list(trainable), n=3)
+        hint = f" Did you mean {', '.join(close)}?" if close else ""
+        raise MethodUsageError(f"nothing to train under {name!r}.{hint} Trainable: {', '.join(trainable)}")
+    return trainable[name]
+
+
+def trainable_methods() -> dict[str, object]:
+    """name -> recipe, for every registered method with a ``recipe`` and every component
+    recipe (importing each method's module)."""
+    out = {}
+    for name in available_methods():
+        if name.startswith(FILE_PREFIX):
+            continue
+        cls = get_method_class(name)
+        recipe = getattr(cls, "recipe", None)
+        if recipe is not None:
+            out[name] = recipe.named(name)
+        for comp in getattr(cls, "components", ()):
+            out[comp.name] = comp
+    return dict(sorted(out.items()))
 
 
 def build_method(spec: str, options: dict | None = None, *, dataset=None) -> GraspMethod:
@@ -236,11 +278,3 @@ def parse_method_specs(methods: str, method_args: list[str] | None = None) -> li
             raise MethodUsageError(f"--method-arg {arg!r}: {label}.{option} is given twice")
         seen[label].options[option] = parse_value(value)
     return out
-
-
-register_lazy("gt", "baselines.ground_truth:GroundTruth")
-register_lazy("dgtr", "dgtr.model.method:DGTRMethod")
-register_lazy("ddg", "baselines.ddg:DDGMethod")
-register_lazy("grasptta", "baselines.grasptta:GraspTTAMethod")
-register_lazy("unidexgrasp", "baselines.unidexgrasp:UniDexGraspMethod")
-register_lazy("scenediffuser", "baselines.scenediffuser:SceneDiffuserMethod")

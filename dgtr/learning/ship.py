@@ -1,8 +1,8 @@
-"""Make a shippable DGTR checkpoint from a ``bench train dgtr`` run folder::
+"""Make a shippable checkpoint from a ``bench train`` run folder (any method)::
 
     bench ship dgtr runs/dgtr_mini --out dgtr/model/weights/dgtr_mini
 
-Writes ``DEST/config.json`` + ``DEST/weights.pt`` (:mod:`baselines.checkpoint`'s format)
+Writes ``DEST/config.json`` + ``DEST/weights.pt`` (:mod:`dgtr.learning.checkpoint`'s format)
 with the run's final weights stored as float16 (the repository keeps no file over
 10 MB; fp32 weights of the default-width model are 14.5 MB; they load back into the
 float32 model, so what ships is exactly what the committed tables scored), and copies
@@ -21,7 +21,7 @@ from pathlib import Path
 
 import torch
 
-from baselines.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from dgtr.learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 
 __all__ = ["ship", "best_step"]
 

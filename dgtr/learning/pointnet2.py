@@ -54,45 +54,13 @@ from typing import Sequence
 import torch
 from torch import nn
 
-__all__ = ["farthest_point_sample", "knn", "gather_points", "GroupingIndices", "SetAbstraction",
+from dgtr.geometry.sampling import farthest_point_sample
+
+__all__ = ["knn", "gather_points", "GroupingIndices", "SetAbstraction",
            "PointNet2Encoder"]
 
 #: the kNN distance matrix is built in chunks of at most this many entries (~128 MB float32)
 KNN_CHUNK_ENTRIES = 1 << 25
-
-
-def farthest_point_sample(xyz: torch.Tensor, n: int) -> torch.Tensor:
-    """Greedy farthest point sampling, deterministic: the first sample is index 0, each next
-    one is the point farthest (Euclidean) from those chosen so far (ties: the lowest index).
-
-    Args:
-        xyz: ``(B, P, 3)``.
-        n: samples per cloud, ``1 <= n <= P``.
-    Returns:
-        ``(B, n)`` long indices into ``P``, distinct unless a cloud has fewer than ``n``
-        distinct points.
-    """
-    if xyz.ndim != 3 or xyz.shape[-1] != 3:
-        raise ValueError(f"xyz: expected shape (B, P, 3), got {tuple(xyz.shape)}")
-    B, P, _ = xyz.shape
-    if not 1 <= n <= P:
-        raise ValueError(f"farthest_point_sample: n = {n} samples from clouds of P = {P} points")
-    with torch.no_grad():
-        coords = xyz.detach().transpose(1, 2).contiguous()  # (B, 3, P): each coordinate contiguous
-        rows = torch.arange(B, device=xyz.device)
-        idx = torch.zeros(B, n, dtype=torch.long, device=xyz.device)
-        nearest = torch.full((B, P), float("inf"), dtype=xyz.dtype, device=xyz.device)  # (B, P) sq. distance to the set
-        d = torch.empty_like(nearest)  # (B, P) scratch
-        diff = torch.empty_like(coords)  # (B, 3, P) scratch: no allocation per step
-        last = coords[:, :, 0:1]  # (B, 3, 1)
-        for i in range(1, n):
-            torch.sub(coords, last, out=diff).square_()
-            torch.sum(diff, dim=1, out=d)  # (B, P) squared distance to the last sample
-            torch.minimum(nearest, d, out=nearest)
-            nxt = nearest.argmax(dim=1)  # (B,)
-            idx[:, i] = nxt
-            last = coords[rows, :, nxt].unsqueeze(-1)  # (B, 3, 1)
-    return idx
 
 
 def knn(query: torch.Tensor, xyz: torch.Tensor, k: int) -> torch.Tensor:

@@ -6,21 +6,23 @@ method returns one :class:`~dgtr.grasp.GraspBatch` per observation, in order::
 
     class MyMethod(GraspMethod):
         def __init__(self, *, checkpoint: str, device: str = "cpu", n_grasps: int = 16):
-            config, state = load_checkpoint(checkpoint)     # baselines.checkpoint
+            config, state = load_checkpoint(checkpoint)     # dgtr.learning.checkpoint
             ...
         def predict(self, observations, *, seed):
             return [self.sample(o.points, o.scale, seed) for o in observations]
 
 Options are the constructor's keyword arguments, given on the command line as
-``--method-arg LABEL.KEY=VALUE`` (see :mod:`baselines.registry`). Conventional names,
+``--method-arg LABEL.KEY=VALUE`` (see :mod:`dgtr.learning.registry`). Conventional names,
 so that every method reads the same: ``checkpoint`` (a path in the
-:mod:`baselines.checkpoint` format), ``device`` (``cpu``, ``cuda``, ``cuda:1``),
+:mod:`dgtr.learning.checkpoint` format), ``device`` (``cpu``, ``cuda``, ``cuda:1``),
 ``n_grasps`` (grasps per observation), ``tta`` (test-time adaptation on/off).
 
 A method that needs the evaluated dataset itself (only ``gt``: the dataset's own
 grasps) sets ``needs_dataset = True`` and takes it as the ``dataset`` keyword; no other
-method sees the dataset. Training is not part of this interface: each learned method
-has its own trainer (``bench train <method>``) that writes a checkpoint.
+method sees the dataset. Training is not part of this interface: a learned method
+subclasses :class:`~dgtr.learning.adapter.LearnedMethod` with a training recipe, and
+``bench train <method>`` runs that recipe through the one trainer
+(:mod:`dgtr.learning.trainer`), which writes the checkpoint the method loads.
 """
 from __future__ import annotations
 
@@ -66,11 +68,21 @@ class Observation:
     normals: torch.Tensor
 
 
+class _RegisteredName:
+    """A method class's ``name``: the name it is registered under (looked up until the
+    registry or ``@register`` sets it on the class; an instance may set its own)."""
+
+    def __get__(self, obj, cls) -> str:
+        from dgtr.learning.registry import name_of
+
+        return name_of(cls)
+
+
 class GraspMethod(abc.ABC):
     """A grasp generator (see the module doc). Subclasses implement :meth:`predict`."""
 
-    #: the registered name (set by :func:`baselines.registry.register`)
-    name: str = "method"
+    #: the name it is registered under (:mod:`dgtr.learning.registry`; ``"method"`` if none)
+    name = _RegisteredName()
     #: the constructor takes ``dataset=`` (the evaluated :class:`DexGraspNetDataset`)
     needs_dataset: bool = False
     #: ``predict`` reads the observations' ``points`` / ``normals``. A method that needs only
@@ -78,7 +90,7 @@ class GraspMethod(abc.ABC):
     #: such methods then skips sampling the clouds (a farthest-point sampling per object in
     #: the driver, serial however large the cluster).
     uses_points: bool = True
-    #: the options it was built with (set by :func:`baselines.registry.build_method`)
+    #: the options it was built with (set by :func:`dgtr.learning.registry.build_method`)
     options: dict[str, Any] = {}
 
     @abc.abstractmethod
@@ -121,7 +133,7 @@ class GraspMethod(abc.ABC):
     def describe(self) -> dict[str, Any]:
         """JSON-ready description for ``manifest.json``: name, class, options, checkpoint
         digest, parameter count."""
-        from baselines.checkpoint import checkpoint_digest
+        from dgtr.learning.checkpoint import checkpoint_digest
 
         ckpt = self.options.get("checkpoint")
         return dict(name=self.name, cls=f"{type(self).__module__}:{type(self).__qualname__}",

@@ -1,0 +1,165 @@
+"""DSMT, DGTR's training, as a :class:`~dgtr.learning.trainer.Recipe` of the one trainer.
+
+Three stages (:class:`~dgtr.model.config.TrainSettings`), one optimiser and one schedule:
+
+1. **DMT** (``dmt_steps``): dynamic matching -- the Hungarian matcher re-matches every
+   step; no object-penetration or distance loss.
+2. Before the first static step the matching of every training item is **recorded**: the
+   model's final-layer assignment (query -> ground-truth grasp) on each item,
+   un-augmented, in eval mode.
+3. **SMW** (``smw_steps``): static matching -- the recorded assignment, no penetration.
+4. **SMPT** (``smpt_steps``): static matching with the object-penetration and the
+   hand-object distance losses.
+
+SO(3) augmentation (``so3_augment``) rotates each item's cloud and grasps by a rotation
+drawn from a generator seeded by ``(seed, step)``. The recorded matching is part of every
+checkpoint (``matching.<item>.query`` / ``.target``), so a resumed run goes on with it.
+
+    bench train dgtr --config dgtr/model/configs/mini_cpu.toml --out runs/dgtr
+"""
+from __future__ import annotations
+
+import torch
+
+from dgtr.geometry.rotations import random_rotations
+from dgtr.learning.trainer import Recipe, Stage
+
+__all__ = ["DSMT", "STAGES", "rotate_batch"]
+
+STAGES = ("dmt", "smw", "smpt")
+
+
+def rotate_batch(targets: list[dict], R: torch.Tensor) -> list[dict]:
+    """Rotate each item's cloud and grasps together by ``R (B, 3, 3)`` (exact: the
+    object frame is rotated; joints do not change)."""
+    out = []
+    for t, r in zip(targets, R):
+        r = r.to(t["points"].dtype)
+        out.append(dict(t, points=t["points"] @ r.T, translation=t["translation"] @ r.T,
+                        rotation=r @ t["rotation"]))
+    return out
+
+
+def _targets(items: list[dict], device) -> list[dict]:
+    return [dict(points=it["points"].to(device), translation=it["translation"].to(device),
+                 rotation=it["rotation"].to(device), joints=it["joints"].to(device), scale=it["scale"])
+            for it in items]
+
+
+class DSMT(Recipe):
+    """DGTR's recipe (see the module doc). Per run it keeps ``matching``: item -> ``(query
+    indices, ground-truth indices)``, and one :class:`~dgtr.model.criterion.SetCriterion`
+    per stage."""
+
+    @property
+    def ModelConfig(self):
+        from dgtr.model.dgtr import DGTRConfig
+
+        return DGTRConfig
+
+    @property
+    def TrainSettings(self):
+        from dgtr.model.config import TrainSettings
+
+        return TrainSettings
+
+    @property
+    def LossConfig(self):
+        from dgtr.model.config import LossWeights
+
+        return LossWeights
+
+    def config_from_dict(self, d: dict, *, where: str = "config"):
+        from dgtr.model.config import TrainConfig
+
+        return TrainConfig.from_dict(d, where=where)
+
+    def stages(self, config) -> tuple[Stage, ...]:
+        t = config.train
+        return (Stage("dmt", t.dmt_steps, dict(matching="dynamic")),
+                Stage("smw", t.smw_steps, dict(matching="static")),
+                Stage("smpt", t.smpt_steps, dict(matching="static")))
+
+    def n_points(self, config) -> int:
+        return config.train.n_points
+
+    def hand_points(self, config) -> int:
+        return config.train.chamfer_points
+
+    def build(self, model_config):
+        from dgtr.model.dgtr import build_dgtr
+
+        return build_dgtr(model_config)
+
+    def begin(self, trainer) -> None:
+        from dgtr.model.criterion import SetCriterion
+        from dgtr.model.matcher import HungarianMatcher
+
+        cfg = trainer.cfg
+        w = cfg.loss
+        matcher = HungarianMatcher(w_translation=w.match_translation, w_joints=w.match_joints,
+                                   w_rotation=w.match_rotation, translation_range=cfg.model.translation_range)
+        crit = {stage: SetCriterion(matcher, trainer.hand, weights=w.for_stage(stage),
+                                    translation_range=cfg.model.translation_range) for stage in ("dmt", "smpt")}
+        crit["smw"] = crit["dmt"]
+        trainer.criteria = crit
+        trainer.matching = {}  # item -> (query idx, gt idx)
+
+    def log_every(self, trainer) -> int:
+        return trainer.steps_per_epoch()
+
+    def before_step(self, trainer, stage: Stage) -> None:
+        if stage.options.get("matching") == "static" and not trainer.matching:
+            self.record_matching(trainer)
+
+    def forward(self, trainer, items: list[int], *, step: int | None, share: slice = slice(None)):
+        """The model's outputs and the targets on ``items[share]`` (the rotations of SO(3)
+        augmentation are drawn for the whole step's batch, then shared out); ``step``
+        ``None``: no augmentation."""
+        targets = _targets([trainer.data[i] for i in items], trainer.device)
+        if step is not None and trainer.cfg.train.so3_augment:
+            g = torch.Generator().manual_seed(trainer.cfg.train.seed * 7_000_003 + step)
+            targets = rotate_batch(targets, random_rotations(len(targets), g).to(trainer.device))
+        targets = targets[share]
+        points = torch.stack([t["points"] for t in targets])
+        return trainer.model(points), targets
+
+    def losses(self, trainer, items, *, stage, step, generator, share):
+        outputs, targets = self.forward(trainer, items, step=step, share=share)
+        if step is not None and not trainer.cfg.train.aux_loss:
+            outputs = {k: v for k, v in outputs.items() if k != "aux_outputs"}
+        indices = None
+        if step is not None and stage.options.get("matching") == "static":
+            indices = [tuple(t.to(trainer.device) for t in trainer.matching[i]) for i in items[share]]
+        losses = trainer.criteria[stage.name](outputs, targets, indices=indices)
+        return losses, float(sum(len(i) for i, _ in losses["indices"]))
+
+    @torch.no_grad()
+    def record_matching(self, trainer) -> None:
+        """The final layer's assignment on every training item (no augmentation, eval mode)."""
+        trainer.model.eval()
+        crit = trainer.criteria["dmt"]
+        bs = trainer.cfg.train.batch_size
+        for k in range(0, len(trainer.train_items), bs):
+            items = trainer.train_items[k:k + bs]
+            outputs, targets = self.forward(trainer, items, step=None)
+            final = {key: v for key, v in outputs.items() if key != "aux_outputs"}
+            for i, (p, q) in zip(items, crit.matcher(final, targets)):
+                trainer.matching[i] = (p.cpu(), q.cpu())
+        trainer.log(f"recorded the matching of {len(trainer.matching)} training items at step {trainer.step}")
+
+    def state_tensors(self, trainer) -> dict[str, torch.Tensor]:
+        out = {}
+        for i, (p, q) in trainer.matching.items():
+            out[f"matching.{i}.query"], out[f"matching.{i}.target"] = p, q
+        return out
+
+    def load_state_tensors(self, trainer, state) -> None:
+        trainer.matching = {}
+        for k, v in state.items():
+            if k.startswith("matching.") and k.endswith(".query"):
+                i = int(k.split(".")[1])
+                trainer.matching[i] = (v, state[f"matching.{i}.target"])
+
+    def meta(self, trainer) -> dict:
+        return dict(n_matched_items=len(trainer.matching))
