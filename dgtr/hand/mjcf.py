@@ -38,7 +38,7 @@ import importlib.util
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-__all__ = ["asset_dir", "mesh_dir", "palm_rooted_xml", "visual_mesh_files"]
+__all__ = ["asset_dir", "mesh_dir", "palm_rooted_xml"]
 
 
 def asset_dir() -> Path:
@@ -113,11 +113,3 @@ def palm_rooted_xml() -> str:
         a.set("ctrlrange", joint.get("range"))
         actuator.append(a)
     return ET.tostring(mj, encoding="unicode")
-
-
-def visual_mesh_files() -> dict[str, Path]:
-    """Visual mesh name (e.g. ``robot0:F1``) -> STL path, for rendering."""
-    out = {}
-    for m in _read("shared_asset.xml").iter("mesh"):
-        out[m.get("name")] = mesh_dir() / m.get("file")
-    return out
