@@ -1,4 +1,4 @@
-"""The learned baselines (issue [baselines]): valid grasps from every method, training lowers
+"""The learned baselines: valid grasps from every method, training lowers
 every loss, resume is exact, the IPDF, the flow and the DDPM sampler on toy problems, and
 the errors a user sees."""
 from __future__ import annotations
@@ -12,12 +12,18 @@ import torch
 from dgtr.learning.checkpoint import save_checkpoint
 from dgtr.learning.method import MethodError, MethodUsageError, Observation
 from dgtr.learning.registry import build_method
-from baselines.training import BaselineTrainer
-from bench.cli import BASELINE_RECIPES, baseline_recipe
+from dgtr.learning.registry import get_recipe, trainable_methods
+from dgtr.learning.trainer import Trainer
 from dgtr.data.fixture import make_fixture
 from dgtr.hand.joints import joint_limits
 
 METHODS = ["ddg", "grasptta", "unidexgrasp", "scenediffuser"]
+#: every baseline recipe bench train knows (the methods' and ContactNet)
+RECIPES = [n for n in trainable_methods() if n != "dgtr"]
+
+
+def test_every_baseline_and_contactnet_is_trainable():
+    assert sorted(RECIPES) == sorted(METHODS + ["contactnet"])
 
 
 @pytest.fixture(scope="module")
@@ -26,7 +32,7 @@ def fx(tmp_path_factory):
 
 
 def tiny_config(name: str, fx, *extra: str):
-    recipe = baseline_recipe(name)
+    recipe = get_recipe(name)
     model = ["model.encoder=\"tiny\"", "model.width=32"]
     if hasattr(recipe.ModelConfig(), "hidden"):
         model.append("model.hidden=32")
@@ -38,7 +44,7 @@ def tiny_config(name: str, fx, *extra: str):
         model += ["model.hand_width=16"]
     train = [f'train.dataset="dexgraspnet:{fx}"', "train.val_objects=1", "train.batch_size=2",
              "train.grasps_per_object=2", "train.hand_points=64", "train.checkpoint_every=2", "train.eval_every=1"]
-    return recipe, recipe.default_config().override(recipe, model + train + list(extra))
+    return recipe, recipe.default_config().override(model + train + list(extra))
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +52,7 @@ def checkpoints(fx, tmp_path_factory):
     """A randomly initialised tiny checkpoint of every baseline (and ContactNet)."""
     root = tmp_path_factory.mktemp("ckpt")
     out = {}
-    for name in BASELINE_RECIPES:
+    for name in RECIPES:
         recipe, cfg = tiny_config(name, fx)
         torch.manual_seed(0)
         out[name] = save_checkpoint(root / name, method=recipe.name, config=cfg.to_dict(),
@@ -103,10 +109,10 @@ def test_unidexgrasp_passes(checkpoints):
         build_method("unidexgrasp", dict(checkpoint=str(checkpoints["unidexgrasp"]), passes=5, tta=False))
 
 
-@pytest.mark.parametrize("name", list(BASELINE_RECIPES))
+@pytest.mark.parametrize("name", RECIPES)
 def test_training_lowers_the_loss(name, fx, tmp_path):
     recipe, cfg = tiny_config(name, fx, "train.steps=24", "train.lr=0.003")
-    trainer = BaselineTrainer(recipe, cfg, tmp_path / name, progress=False, log=lambda m: None)
+    trainer = Trainer(recipe, cfg, tmp_path / name, progress=False, log=lambda m: None)
     trainer.run()
     rows = list(csv.DictReader((tmp_path / name / "losses.csv").open()))
     loss = [float(r["loss"]) for r in rows]
@@ -117,12 +123,12 @@ def test_training_lowers_the_loss(name, fx, tmp_path):
 
 def test_resume_is_exact(fx, tmp_path):
     recipe, cfg = tiny_config("grasptta", fx, "train.steps=4")
-    BaselineTrainer(recipe, cfg, tmp_path / "a", progress=False).run()
-    t = BaselineTrainer(recipe, cfg, tmp_path / "b", progress=False)
+    Trainer(recipe, cfg, tmp_path / "a", progress=False).run()
+    t = Trainer(recipe, cfg, tmp_path / "b", progress=False)
     while t.step < 2:  # two steps, a checkpoint, then a fresh trainer resumes from it
         t.train_step()
     t.save()
-    BaselineTrainer(recipe, cfg, tmp_path / "b", progress=False, log=lambda m: None).run()
+    Trainer(recipe, cfg, tmp_path / "b", progress=False, log=lambda m: None).run()
     from dgtr.learning.checkpoint import load_checkpoint
 
     _, a = load_checkpoint(tmp_path / "a" / "model", method="grasptta")
@@ -236,7 +242,7 @@ def test_bad_input_messages(tmp_path, checkpoints):
 @pytest.mark.parametrize("name", METHODS)
 def test_shipped_checkpoints_load(name):
     """The committed checkpoints (scripts/train_baselines.sh) load and predict."""
-    from baselines.learned import WEIGHTS_DIR
+    from baselines.common import WEIGHTS_DIR
 
     assert (WEIGHTS_DIR / name / "weights.pt").is_file(), f"{name}: no shipped checkpoint"
     kw = dict(tta_steps=1) if name in ("grasptta", "unidexgrasp") else {}

@@ -1,4 +1,5 @@
-"""DSMT training (dgtr.model.train): config, schedule, static matching, resume, the CLI, the method."""
+"""DSMT training (dgtr.model.dsmt through dgtr.learning.trainer): config, schedule, static matching, resume, the CLI,
+the method."""
 from __future__ import annotations
 
 import csv
@@ -10,7 +11,10 @@ import torch
 from dgtr.data.fixture import make_fixture
 from dgtr.errors import UsageError
 from dgtr.model.config import TrainConfig
-from dgtr.model.train import Trainer, rotate_batch, split_by_object, stage_of
+from dgtr.learning.registry import get_recipe
+from dgtr.learning.trainer import Trainer as _Trainer
+from dgtr.learning.trainer import evenly_spaced, split_by_object
+from dgtr.model.dsmt import rotate_batch
 
 TINY_MODEL = ["model.n_points=128", "model.sa_centroids=[32, 16, 8]", "model.sa_k=[8, 4, 4]", "model.d_model=32",
               "model.ffn=32", "model.n_heads=2", "model.n_layers=2", "model.n_queries=4", "model.head_hidden=32"]
@@ -19,6 +23,11 @@ TINY_MODEL = ["model.n_points=128", "model.sa_centroids=[32, 16, 8]", "model.sa_
 @pytest.fixture(scope="module")
 def fx(tmp_path_factory):
     return make_fixture(tmp_path_factory.mktemp("fx"), grasps_per_object=6)
+
+
+def Trainer(cfg: TrainConfig, out, **kw) -> _Trainer:
+    """The one trainer with DGTR's recipe (DSMT)."""
+    return _Trainer(get_recipe("dgtr"), cfg, out, **kw)
 
 
 def tiny(fx, *extra: str) -> TrainConfig:
@@ -43,15 +52,16 @@ def test_config_round_trip_and_refusals(tmp_path):
 
 
 def test_schedule_split_and_augmentation():
-    t = TrainConfig.default().train
-    assert [stage_of(s, t) for s in (0, t.dmt_steps - 1, t.dmt_steps, t.total_steps - 1)] == ["dmt", "dmt", "smw", "smpt"]
+    cfg = TrainConfig.default()
+    t = cfg.train
+    stages = get_recipe("dgtr").stages(cfg)
+    assert [(s.name, s.steps, s.options["matching"]) for s in stages] == [
+        ("dmt", t.dmt_steps, "dynamic"), ("smw", t.smw_steps, "static"), ("smpt", t.smpt_steps, "static")]
     codes = [f"o{i:02d}" for i in range(60)]
     train, val = split_by_object(codes, 10)
     assert len(val) == 10 and not set(train) & set(val) and sorted(train + val) == codes
     with pytest.raises(UsageError):
         split_by_object(codes[:3], 3)
-    from dgtr.model.train import evenly_spaced
-
     kinds = [f"{k}-{i}" for k in ("a", "b", "c") for i in range(10)]
     sub = evenly_spaced(kinds, 15)
     assert len(set(sub)) == 15 and all(sum(c.startswith(k) for c in sub) == 5 for k in "abc")
@@ -78,6 +88,7 @@ def test_a_few_steps_lower_the_loss(fx, tmp_path):
 
 def test_static_matching_uses_the_recorded_assignment(fx, tmp_path):
     tr = Trainer(tiny(fx), tmp_path / "run", progress=False, log=lambda s: None)
+    assert [tr.stage_at(s).name for s in range(7)] == ["dmt"] * 3 + ["smw"] * 2 + ["smpt"] * 2
     for _ in range(3):
         tr.train_step()
     assert not tr.matching
@@ -85,7 +96,7 @@ def test_static_matching_uses_the_recorded_assignment(fx, tmp_path):
     assert set(tr.matching) == set(tr.train_items)
     rec = {i: (p.clone(), q.clone()) for i, (p, q) in tr.matching.items()}
     items = tr.batch_of(tr.step)
-    outputs, targets = tr._forward(items, step=tr.step, train=False)
+    outputs, targets = tr.recipe.forward(tr, items, step=None)
     given = [rec[i] for i in items]
     used = tr.criteria["smw"](outputs, targets, indices=given)["indices"]
     for (p, q), (p2, q2) in zip(given, used[-1] if isinstance(used, list) and isinstance(used[0], list) else used):

@@ -16,7 +16,9 @@ LAYERS = (
     ("data", ("dgtr.data",)),
     ("judge", ("sim_eval",)),
     ("builder", ("dgtr.synthesis",)),  # builds datasets *with* the judge
-    ("methods", ("baselines", "dgtr.model")),
+    ("learning", ("dgtr.learning",)),  # the method interface, registry, checkpoints, one trainer, shared blocks
+    ("dgtr", ("dgtr.model",)),
+    ("baselines", ("baselines",)),  # baselines import dgtr, never the reverse
     ("harness", ("bench",)),
 )
 

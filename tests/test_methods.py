@@ -101,7 +101,7 @@ def test_outside_method_by_entry_point(outside, monkeypatch):
     assert "ring" in available_methods()
     m = build_method("ring", dict(checkpoint=str(ckpt)))
     assert type(m).__name__ == "RingMethod"
-    with pytest.raises(MethodError, match="collides with the built-in"):
+    with pytest.raises(MethodError, match="collide: .*ring_method:RingMethod.*baselines.ground_truth:GroundTruth|collide: .*GroundTruth.*RingMethod"):
         get_method_class("gt")
 
 

@@ -204,7 +204,7 @@ class UniDexGraspMethod(Baseline):
 
     def __init__(self, *, checkpoint=None, device: str = "cpu", n_grasps: int = 16, passes: int = 1,
                  tta: bool = True, contactnet=None, tta_steps: int = 100) -> None:
-        from baselines.method import MethodError
+        from dgtr.learning.method import MethodError
 
         super().__init__(checkpoint=checkpoint, device=device, n_grasps=n_grasps)
         if not isinstance(passes, int) or passes < 1 or n_grasps % passes:

@@ -73,9 +73,23 @@ class _RegisteredName:
     registry or ``@register`` sets it on the class; an instance may set its own)."""
 
     def __get__(self, obj, cls) -> str:
-        from dgtr.learning.registry import name_of
-
         return name_of(cls)
+
+
+#: the entry-point group of installed methods (:mod:`dgtr.learning.registry`)
+ENTRY_POINT_GROUP = "dgtr_bench.methods"
+
+
+def name_of(cls: type) -> str:
+    """The name of the first installed method entry point (sorted by name) that points at
+    ``cls``, else ``"method"`` (a class registered in-process has its name set)."""
+    import importlib.metadata as md
+
+    target = f"{cls.__module__}:{cls.__qualname__}"
+    for ep in sorted(md.entry_points(group=ENTRY_POINT_GROUP), key=lambda ep: ep.name):
+        if ep.value == target:
+            return ep.name
+    return "method"
 
 
 class GraspMethod(abc.ABC):

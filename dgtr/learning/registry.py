@@ -39,14 +39,13 @@ import re
 from pathlib import PurePath
 from typing import NamedTuple
 
-from dgtr.learning.method import GraspMethod, MethodError, MethodUsageError
+from dgtr.learning.method import ENTRY_POINT_GROUP, GraspMethod, MethodError, MethodUsageError, name_of
 from dgtr.errors import BenchError
 
 __all__ = ["register", "register_lazy", "get_method_class", "build_method", "available_methods",
            "parse_method_specs", "parse_value", "MethodSpec", "ENTRY_POINT_GROUP", "get_recipe", "trainable_methods",
            "name_of"]
 
-ENTRY_POINT_GROUP = "dgtr_bench.methods"
 FILE_PREFIX = "file:"  # file:PATH, predictions written elsewhere (the method registered as "file")
 FILE_METHOD = "file"
 _LABEL = re.compile(r"^[A-Za-z_][A-Za-z0-9_.\-]*$")
@@ -84,21 +83,22 @@ def register_lazy(name: str, target: str) -> None:
 
 
 def _entry_points() -> dict[str, str]:
-    return {ep.name: ep.value for ep in md.entry_points(group=ENTRY_POINT_GROUP)}
+    """name -> target of the installed methods (a name two packages give two targets:
+    both, joined by `` | ``; looking it up raises)."""
+    out: dict[str, str] = {}
+    for ep in md.entry_points(group=ENTRY_POINT_GROUP):
+        dist = ep.dist.name if ep.dist is not None else "?"
+        here = f"{ep.value} (package {dist})"
+        if ep.name in out and not out[ep.name].startswith(ep.value + " "):
+            out[ep.name] = f"{out[ep.name]} | {here}"
+        else:
+            out.setdefault(ep.name, here)
+    return {name: v if " | " in v else v.partition(" ")[0] for name, v in out.items()}
 
 
 def available_methods() -> list[str]:
     """Registered and installed method names (``file`` shown as ``file:PATH``)."""
     return sorted({FILE_PREFIX + "PATH" if n == FILE_METHOD else n for n in set(_REGISTRY) | set(_entry_points())})
-
-
-def name_of(cls: type) -> str:
-    """The name ``cls`` is registered under (the first in sorted order), else ``"method"``."""
-    target = _target(cls)
-    for name, entry in sorted({**_entry_points(), **_REGISTRY}.items()):
-        if entry is cls or _target(entry) == target:
-            return name
-    return "method"
 
 
 def _import(target: str, what: str) -> type[GraspMethod]:
@@ -130,6 +130,9 @@ def get_method_class(spec: str) -> type[GraspMethod]:
         return _import(spec, f"method {spec!r}")
     entry = _REGISTRY.get(spec)
     installed = _entry_points().get(spec)
+    if installed is not None and " | " in installed:
+        raise MethodUsageError(f"method {spec!r}: installed entry points ({ENTRY_POINT_GROUP}) collide: "
+                               f"{installed}; rename one")
     if installed is not None:
         if entry is not None and _target(entry) != installed:
             raise MethodUsageError(f"method {spec!r}: the entry point {installed!r} ({ENTRY_POINT_GROUP}) collides "

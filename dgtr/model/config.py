@@ -16,7 +16,7 @@ from pathlib import Path
 
 from dgtr.learning.config import MethodConfig, TrainerSettings, read_toml
 
-__all__ = ["TrainSettings", "LossWeights", "TrainConfig"]
+__all__ = ["TrainSettings", "LossWeights", "TrainConfig", "DGTRSections"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,6 +75,27 @@ class LossWeights:
                     distance=self.distance if smpt else 0.0)
 
 
+class DGTRSections:
+    """The config side of DGTR's recipe (:class:`~dgtr.model.dsmt.DSMT` derives from it):
+    the section classes :class:`MethodConfig` reads."""
+
+    TrainSettings = TrainSettings
+    LossConfig = LossWeights
+    train_defaults: dict = {}
+
+    @property
+    def ModelConfig(self):
+        from dgtr.model.dgtr import DGTRConfig
+
+        return DGTRConfig
+
+    def check_config(self, config, where: str) -> None:
+        """Every DGTR config that parses trains."""
+
+    def config_from_dict(self, d: dict, *, where: str = "config") -> "TrainConfig":
+        return TrainConfig.from_dict(d, where=where)
+
+
 @dataclasses.dataclass(frozen=True)
 class TrainConfig(MethodConfig):
     """DGTR's :class:`MethodConfig`: the same methods, without the recipe argument."""
@@ -85,9 +106,7 @@ class TrainConfig(MethodConfig):
 
     @classmethod
     def from_dict(cls, d: dict, *, where: str = "config") -> "TrainConfig":
-        from dgtr.model.dsmt import DSMT
-
-        return super().from_dict(DSMT(), d, where=where)
+        return super().from_dict(DGTRSections(), d, where=where)
 
     @classmethod
     def from_toml(cls, path: str | Path) -> "TrainConfig":

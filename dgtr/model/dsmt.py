@@ -23,6 +23,7 @@ import torch
 
 from dgtr.geometry.rotations import random_rotations
 from dgtr.learning.trainer import Recipe, Stage
+from dgtr.model.config import DGTRSections
 
 __all__ = ["DSMT", "STAGES", "rotate_batch"]
 
@@ -46,33 +47,10 @@ def _targets(items: list[dict], device) -> list[dict]:
             for it in items]
 
 
-class DSMT(Recipe):
+class DSMT(DGTRSections, Recipe):
     """DGTR's recipe (see the module doc). Per run it keeps ``matching``: item -> ``(query
     indices, ground-truth indices)``, and one :class:`~dgtr.model.criterion.SetCriterion`
     per stage."""
-
-    @property
-    def ModelConfig(self):
-        from dgtr.model.dgtr import DGTRConfig
-
-        return DGTRConfig
-
-    @property
-    def TrainSettings(self):
-        from dgtr.model.config import TrainSettings
-
-        return TrainSettings
-
-    @property
-    def LossConfig(self):
-        from dgtr.model.config import LossWeights
-
-        return LossWeights
-
-    def config_from_dict(self, d: dict, *, where: str = "config"):
-        from dgtr.model.config import TrainConfig
-
-        return TrainConfig.from_dict(d, where=where)
 
     def stages(self, config) -> tuple[Stage, ...]:
         t = config.train
