@@ -16,7 +16,6 @@ from pathlib import Path
 
 import torch
 
-NAMES = ("contactnet", "ddg", "grasptta", "unidexgrasp", "scenediffuser")
 
 
 def main() -> None:
@@ -24,8 +23,10 @@ def main() -> None:
     ap.add_argument("runs", type=Path)
     ap.add_argument("--out", type=Path, default=Path("baselines/weights/README.md"))
     args = ap.parse_args()
+    from dgtr.learning.registry import trainable_methods
+
     rows = []
-    for name in NAMES:
+    for name in (n for n in trainable_methods() if n != "dgtr"):  # every baseline recipe bench train knows
         run, shipped = args.runs / name, args.out.parent / name
         if not (run / "model" / "config.json").is_file() or not (shipped / "weights.pt").is_file():
             continue

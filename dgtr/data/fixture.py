@@ -2,8 +2,8 @@
 
 Not a benchmark: three primitive objects with hand poses that face them from a few
 directions, palm 3 cm from the surface, fingers half closed. It exists so that the
-quickstart runs where no real data is present; the bundled mini benchmark ([data]
-issue) replaces it.
+quickstart runs where no real data is present; the bundled mini benchmark
+(``mini:*``) replaces it.
 
     bench fixture OUT_DIR
 """

@@ -71,7 +71,7 @@ grasps, see ``sim_eval/physics/README.md``):
 - ``kp = 200`` (then at ``timestep = 0.002``) kept: the prototype's ``timestep = 0.001, kp = 1000``
   measured the same 80.0% on the quick subset (controls equal) at twice the steps.
 - ``friction = 3.0`` for DexGraspNet (its PhysX value), ``0.6`` for DexGraspBench.
-- ``early_success_time = 0.1`` s (0.25 s before the [harness] issue): a held direction
+- ``early_success_time = 0.1`` s (it was 0.25 s): a held direction
   stops after 0.1 s of projected rest instead of 0.25 s, about 5 contact time constants
   (``solref`` 0.02 s). ``bench validate-judge`` on the 1,141 shared grasps and their
   three controls gave the same per-object, per-direction rates and failure counts in all
