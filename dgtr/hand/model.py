@@ -113,7 +113,6 @@ class HandModel:
         excl = np.array([[a == b or self._parent[a] == b or self._parent[b] == a
                           for b in key_link] for a in key_link])
         self.keypoint_pair_mask = torch.as_tensor(~excl)  # (K, K) True = pair counts
-        self._fk_link_index = [body_names.index(n) - 1 for n in self.link_names]  # chain frames skip 'world'
         self.device, self.dtype = torch.device("cpu"), torch.float64
         self.to(device=device, dtype=dtype)
 

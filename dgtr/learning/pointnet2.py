@@ -22,29 +22,8 @@ to every input point *before* gathering (``W_f f_j + W_x xyz_j`` per point, then
 ``- W_x xyz_i`` per centroid): the same numbers, ``k * n / P`` times fewer multiplies
 (2-8x here), and the gathered rows are ``mlp[0]`` wide instead of ``C + 3``.
 
-Timing of the whole DGTR training step (``Trainer.train_step`` on ``mini:train``: the
-encoder, decoder, Hungarian matching on every decoder layer, the losses, backward, Adam),
-measured on this project's 2-core build machine (torch 2.13 CPU, float32, 2 threads, idle
-machine, 2026-12-16; seconds per step, 3 steps each)::
-
-    setting (points; SA centroids)       batch  aux losses  chamfer pts   DMT s   SMPT s
-    c  1,024; 256/128/64                  16     no          256           1.7-1.9 1.0-1.2
-    c  1,024; 256/128/64                  32     yes         256           2.1-2.3 2.9-3.7
-    b  2,048; 512/256/128                 32     yes         256           4.1-4.2 5.6-7.7
-    c, two 1-thread runs side by side     32     yes         256           3.4-4.8 each
-
-Setting ``c`` with batch 32 and the auxiliary losses is the shipped CPU configuration
-(``dgtr/model/configs/mini_cpu.toml``: 1,200 steps, 96 minutes on one thread beside a second run). The paper's
-setting ``a`` (4,096 points; 1024/512/128) is the default configuration; its encoder alone
-is about 4x setting ``b``'s (SA1's grouped rows grow with centroids x k) and it is meant
-for a GPU. Encoder-only forward/step timings by setting, with and without cached
-grouping indices and the speed-up variants (bf16 autocast, ``torch.compile``, gather
-orders), are the benchmark below; its numbers are not reproduced here.
-
-Reproduce with::
-
-    python -m pytest tests/benchmarks/test_perf_dgtr.py --benchmark-enable \\
-        --benchmark-columns=median,iqr,rounds --benchmark-group-by=group
+Timings of the training step and of the encoder by setting: ``results/README.md``
+("DGTR training-step timing") and ``tests/benchmarks/test_perf_dgtr.py``.
 """
 from __future__ import annotations
 
