@@ -1,6 +1,6 @@
 """A headless picture of a method's grasps, coloured by what the judge made of them.
 
-    python -m bench.picture --dataset mini:test --method dgtr --objects 4 --out results/dgtr_mini_test/predictions.png
+    bench picture --dataset mini:test --method dgtr --objects 4 --out results/dgtr_mini_test/predictions.png
 
 For each of the first ``--objects`` objects (or the codes given), the method predicts
 from the run's observation cloud (:func:`bench.evaluate.observations`, the seed of
@@ -9,10 +9,12 @@ panel per view shows the object cloud (grey) with every hand as its surface poin
 coloured by outcome: green, held in all six directions; orange, held in some; red, in
 none (slipped, or refused at the penetration gate); each panel's title counts them.
 Nothing here is a metric: the tables come from ``bench run``.
+
+:func:`grasp_panels` predicts and judges (one panel per object), :func:`draw` writes the
+PNG; the command line is :mod:`bench.commands.picture`.
 """
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
@@ -22,11 +24,46 @@ import torch
 COLOURS = {"all": "#1a9850", "some": "#f39c12", "none": "#d73027"}
 VIEWS = ((20, -60), (70, 30))  # (elevation, azimuth) degrees
 
+__all__ = ["COLOURS", "VIEWS", "outcome", "grasp_panels", "draw"]
+
 
 def outcome(held: np.ndarray) -> np.ndarray:
     """``held (B, 6)`` bool -> ``(B,)`` one of ``"all"``, ``"some"``, ``"none"``."""
     n = held.sum(1)
     return np.where(n == held.shape[1], "all", np.where(n > 0, "some", "none"))
+
+
+def grasp_panels(ds, method, codes: list[str], *, protocol, seed: int = 0, workers: int | None = None,
+                 log=None) -> list[dict]:
+    """One panel per object of ``codes`` that got grasps: ``method`` predicts from the
+    observation of the object's first scale (``seed`` as ``bench run --seed``) and the
+    judge runs ``protocol`` on every grasp (a pool of ``workers``). ``log(line)``: one line
+    per object (default: stderr). Panels as :func:`draw` takes them."""
+    from bench.evaluate import observations
+    from dgtr.grasp import GraspBatch
+    from dgtr.hand.model import HandModel
+    from sim_eval.physics.pool import HoldTestPool
+
+    log = log or (lambda line: print(line, file=sys.stderr))
+    hand = HandModel(n_surface_points=256)
+    panels = []
+    with HoldTestPool(workers=workers) as pool:
+        for code in codes:
+            obj = ds.load_object(code)
+            obs = observations(code, obj, ds.grasps(code, dtype=torch.float64).scale.numpy(), seed=seed)
+            obs = obs[:1]  # one scale per object
+            grasps = method.predict(obs, seed=seed)[0]
+            if not isinstance(grasps, GraspBatch) or len(grasps) == 0:
+                log(f"{code}: no grasps")
+                continue
+            r = pool.run(obj, grasps, protocol=protocol)
+            with torch.no_grad():
+                pts = hand.surface_points(hand.link_poses(grasps.to(dtype=hand.dtype)))
+            panels.append(dict(code=code, cloud=obs[0].points.numpy(), hands=pts.numpy(),
+                               outcome=outcome(np.asarray(r.held, bool))))
+            log(f"{code}: {len(grasps)} grasps, held in all six directions: "
+                f"{int((panels[-1]['outcome'] == 'all').sum())}")
+    return panels
 
 
 def draw(panels: list[dict], path: Path, *, title: str) -> None:
@@ -59,63 +96,3 @@ def draw(panels: list[dict], path: Path, *, title: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     plt.close(fig)
-
-
-def main(argv: list[str] | None = None) -> int:
-    from baselines.registry import build_method, parse_method_specs
-    from bench.cli import parse_objects, parse_overrides
-    from bench.evaluate import observations
-    from dgtr.data.specs import open_dataset
-    from dgtr.errors import BenchError
-    from dgtr.grasp import GraspBatch
-    from dgtr.hand.model import HandModel
-    from sim_eval.physics.pool import HoldTestPool
-    from sim_eval.physics.protocol import get_protocol
-
-    ap = argparse.ArgumentParser(prog="python -m bench.picture", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--dataset", default="mini:test", help="dataset spec (default mini:test)")
-    ap.add_argument("--method", default="dgtr", help="one [LABEL=]METHOD, as in bench run --methods")
-    ap.add_argument("--method-arg", dest="method_args", action="append", default=[], metavar="LABEL.KEY=VALUE")
-    ap.add_argument("--objects", default="4", help="how many objects (the first by code), or CODE,... / @FILE[:KEY]")
-    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
-                    help="override one protocol parameter, as in bench run")
-    ap.add_argument("--seed", type=int, default=0, help="the observation seed (bench run's --seed)")
-    ap.add_argument("--workers", type=int, default=None, help="simulation processes (default: all cores)")
-    ap.add_argument("--out", type=Path, required=True, help="the PNG to write")
-    args = ap.parse_args(argv)
-    try:
-        ds = open_dataset(args.dataset)
-        codes = ds.codes[:int(args.objects)] if args.objects.isdigit() else parse_objects(args.objects)
-        (spec,) = parse_method_specs(args.method, args.method_args)
-        method = build_method(spec.spec, spec.options, dataset=ds)
-        hand = HandModel(n_surface_points=256)
-        proto = get_protocol("dexgraspnet", **parse_overrides(args.overrides))
-        panels = []
-        with HoldTestPool(workers=args.workers) as pool:
-            for code in codes:
-                obj = ds.load_object(code)
-                obs = observations(code, obj, ds.grasps(code, dtype=torch.float64).scale.numpy(), seed=args.seed)
-                obs = obs[:1]  # one scale per object
-                grasps = method.predict(obs, seed=args.seed)[0]
-                if not isinstance(grasps, GraspBatch) or len(grasps) == 0:
-                    print(f"{code}: no grasps", file=sys.stderr)
-                    continue
-                r = pool.run(obj, grasps, protocol=proto)
-                with torch.no_grad():
-                    pts = hand.surface_points(hand.link_poses(grasps.to(dtype=hand.dtype)))
-                panels.append(dict(code=code, cloud=obs[0].points.numpy(), hands=pts.numpy(),
-                                   outcome=outcome(np.asarray(r.held, bool))))
-                print(f"{code}: {len(grasps)} grasps, held in all six directions: "
-                      f"{int((panels[-1]['outcome'] == 'all').sum())}", file=sys.stderr)
-        if not panels:
-            raise BenchError("no object got any grasp: nothing to draw")
-        draw(panels, args.out, title=f"{spec.label} on {args.dataset}: green held 6/6, orange some, red none")
-    except BenchError as e:
-        print(f"bench.picture: {e}", file=sys.stderr)
-        return e.exit_code
-    print(f"wrote {args.out}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

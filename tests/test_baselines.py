@@ -13,7 +13,7 @@ from baselines.checkpoint import save_checkpoint
 from baselines.method import MethodError, MethodUsageError, Observation
 from baselines.registry import build_method
 from baselines.training import BaselineTrainer
-from bench.cli import BASELINE_RECIPES, baseline_recipe
+from bench.commands.train import BASELINE_RECIPES, baseline_recipe
 from dgtr.data.fixture import make_fixture
 from dgtr.hand.joints import joint_limits
 

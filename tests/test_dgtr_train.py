@@ -134,12 +134,10 @@ def test_bench_train_and_run_dgtr(fx, tmp_path, capsys):
     assert int(rows["dgtr"]["n_grasps"]) == 4 * n_obs  # N = 4 queries per (object, scale)
     assert int(rows["star"]["n_grasps"]) == 2 * n_obs  # DGTR*: the top 2
     # the picture: the same method, judged and drawn headless
-    from bench.picture import main as picture
-
     png = tmp_path / "p.png"
-    assert picture(["--dataset", f"dexgraspnet:{fx}", "--method", "dgtr", "--method-arg", f"dgtr.checkpoint={model}",
-                    "--method-arg", "dgtr.tta_steps=2", "--objects", "1", "--workers", "1", "--set", "hold_time=0.2",
-                    "--out", str(png)]) == 0
+    assert main(["picture", "--dataset", f"dexgraspnet:{fx}", "--method", "dgtr", "--method-arg",
+                 f"dgtr.checkpoint={model}", "--method-arg", "dgtr.tta_steps=2", "--objects", "1", "--workers", "1",
+                 "--set", "hold_time=0.2", "--out", str(png)]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # an unknown TTA option is refused naming the options
     rc = main(["run", "--dataset", f"dexgraspnet:{fx}", "--methods", "dgtr", "--method-arg", f"dgtr.checkpoint={model}",

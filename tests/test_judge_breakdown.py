@@ -1,4 +1,4 @@
-"""[harness] `bench perf judge`'s breakdown: every stage measured, per grasp, and the
+"""`bench perf judge`'s breakdown: every stage measured, per grasp, and the
 q1 shortcut for penetrating grasps changes no value."""
 import numpy as np
 import torch
@@ -7,7 +7,7 @@ from dgtr.data.fixture import make_fixture
 
 
 def test_breakdown_reports_every_stage(tmp_path):
-    from sim_eval.physics.timing import STAGES, judge_breakdown
+    from bench.perf.judge import STAGES, judge_breakdown
 
     root = make_fixture(tmp_path / "fx", grasps_per_object=2)
     seen = []
@@ -56,7 +56,7 @@ def test_revision_worktree_checks_out_and_cleans_up():
 def test_end_to_end_counts_the_workers_cpu(tmp_path):
     """`bench perf`'s end-to-end figure: bench run --methods gt in a fresh interpreter;
     the CPU-seconds include the workers' (the driver alone simulates nothing)."""
-    from bench.perf import end_to_end
+    from bench.perf.end_to_end import end_to_end
 
     root = make_fixture(tmp_path / "fx", grasps_per_object=2)
     seen = []

@@ -179,3 +179,13 @@ def test_library_modules_import_without_output():
     r = subprocess.run([sys.executable, "-c", code, *names], capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout == "" and r.stderr == "", f"importing the library printed: {(r.stdout + r.stderr)[-2000:]}"
+
+
+def test_the_judge_imports_only_the_foundation():
+    # sim_eval judges a hand on an object: datasets, the builder, methods and the harness (its
+    # timing and validation runs included) use it, never the other way round
+    foundation = [name for name, _ in LAYERS].index("foundation")
+    bad = [f"{MODULES[m].relative_to(ROOT)}:{line}: {m} imports {dep} ({LAYERS[layer_of(dep)][0]})"
+           for m, deps in GRAPH.items() if m.split(".")[0] == "sim_eval"
+           for dep, _, line in deps if dep.split(".")[0] != "sim_eval" and layer_of(dep) != foundation]
+    assert not bad, "sim_eval imports beyond the foundation layer:\n" + "\n".join(bad)

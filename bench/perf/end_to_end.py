@@ -1,29 +1,10 @@
-"""``bench perf``: the suite's performance figures in one command, as ratios from one run.
+"""End to end: ``bench run --methods gt`` timed in a fresh interpreter (``bench perf``'s figure 3).
 
-    bench perf [--root ../shared/dexgraspnet_sample] [--n 40] [--baseline REV]
-
-What it measures, each on this machine in this one invocation (so ratios between its
-lines are side by side; absolute numbers move with the machine's load):
-
-1. **Where the judge's CPU time goes** (:func:`sim_eval.physics.timing.judge_breakdown`):
-   CPU-seconds per grasp of each stage -- preparation (input checks, penetration gate,
-   hand depth, squeeze targets), scene compilation, simulation, Q1, diversity -- on
-   ``n`` grasps of each object of ``root``, one thread, a fresh interpreter per object.
-2. **Judge vs bare** ``mj_step`` (:func:`~sim_eval.physics.timing.judge_timing`): the
-   simulation's seconds per grasp against the bare ``mj_step`` cost of the same scenes
-   times the steps of a full-length grasp (settle + 6 x hold): what the early exits and
-   early success save.
-3. **End to end** (:func:`end_to_end`): ``bench run --methods gt`` on ``root`` with at
-   most ``n`` grasps per (object, scale), metrics included, in a fresh interpreter with
-   1 and then 2 workers: CPU-seconds per grasp (the driver and its workers, from
-   ``getrusage``) and the wall-clock throughput ratio of 2 workers to 1.
-4. **DGTR vs the 16-pass UniDexGrasp** (:func:`bench.latency.method_latency`): batch-1
-   ``predict`` time of DGTR (one forward pass, no AB-TTA) and UniDexGrasp with 16 passes
-   (no TTA), one thread, on the first ``mini:test`` object.
-
-``--baseline REV`` repeats 1 and 3 on git revision ``REV`` (a temporary worktree),
-alternating with this tree so both see the same load, and prints current / baseline
-ratios.
+:func:`end_to_end` runs ``bench run --methods gt`` on a dataset with at most ``n`` grasps
+per (object, scale), metrics included, in a fresh interpreter once per worker count
+(1, then 2): wall time and CPU-seconds of the driver and its workers (from
+``getrusage``). With ``baseline`` (a git revision, checked out in a temporary worktree)
+the same runs alternate with that tree, so both see the same load.
 """
 from __future__ import annotations
 
@@ -33,7 +14,7 @@ from pathlib import Path
 __all__ = ["end_to_end"]
 
 #: run in a fresh interpreter for each (tree, workers); uses only bench.run.run_benchmark
-#: and baselines.registry.parse_method_specs, as every revision since the [harness] tables has
+#: and baselines.registry.parse_method_specs, so that older revisions (``baseline``) run it too
 _E2E_SCRIPT = r"""
 import json, resource, sys, tempfile, time
 import torch
@@ -64,7 +45,7 @@ def end_to_end(root: str, *, n: int = 40, workers: tuple[int, ...] = (1, 2), bas
     spec = absolute_spec(root)
     out: dict[str, dict[int, dict]] = {}
     with contextlib.ExitStack() as stack:
-        trees = [("current", Path(__file__).resolve().parents[1])]
+        trees = [("current", Path(__file__).resolve().parents[2])]
         if baseline:
             trees.append((baseline, stack.enter_context(revision_worktree(baseline))))
         for w in workers:

@@ -68,9 +68,9 @@ def judge_timing(ds: DexGraspNetDataset, *, n: int = 10, protocol: str = "dexgra
 
 STAGES = ("prepare", "compile", "simulate", "q1", "diversity")
 
-#: run in a fresh interpreter for each tree; uses only APIs every revision since the
-#: hardening has (prepare_grasps, simulate_prepared, SceneCache, JudgeHands, q1,
-#: diversity_metrics)
+#: run in a fresh interpreter for each tree; uses only APIs that older revisions
+#: (``baseline``) have too: prepare_grasps, simulate_prepared, SceneCache, JudgeHands, q1,
+#: diversity_metrics
 _BREAKDOWN_SCRIPT = r"""
 import json, sys, time
 import numpy as np, torch

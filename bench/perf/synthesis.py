@@ -1,4 +1,4 @@
-"""Where synthesis time goes: ``bench perf synth``.
+"""Where synthesis time goes: ``bench perf synth`` and ``bench perf steps``.
 
 Times, on one object and ``B`` hands, each part of one optimiser step separately
 (forward and backward of that part alone, median over repeats; every energy term is
@@ -7,7 +7,9 @@ all-pairs kernels their culled ones replaced, for the ratio), then a whole
 :func:`~dgtr.synthesis.optimizer.synthesize` run per step (which evaluates the energy
 once per step and adds the optimiser's own work), then the judge per grasp.
 :func:`throughput` measures validated grasps per CPU-second end to end, optionally
-against a baseline git revision in the same run.
+against a baseline git revision in the same run (:func:`throughput_totals` sums its rows
+per tree; :func:`manifest_throughput` reads the same figure from a built dataset's
+manifest). :func:`steps_study` measures validated yield against the optimiser's step count.
 """
 from __future__ import annotations
 
@@ -20,7 +22,7 @@ from dgtr.hand.penetration import penetration_energy
 from dgtr.synthesis.energy import HandPose, force_closure_energy, hand_in_object_energy
 from dgtr.synthesis.optimizer import SynthesisConfig, initialize_grasps, synthesize
 
-__all__ = ["profile_synthesis"]
+__all__ = ["profile_synthesis", "steps_study", "throughput", "throughput_totals", "manifest_throughput"]
 
 
 def _time(fn, repeats: int) -> float:
@@ -193,3 +195,24 @@ def throughput(sources: list[str], *, scale: float = 0.1, hands: int = 64, basel
                 if progress:
                     progress(rows[-1])
     return rows
+
+
+def throughput_totals(rows: list[dict]) -> dict[str, list]:
+    """:func:`throughput`'s rows summed per tree: ``{code: [validated, CPU-seconds]}``, in
+    the rows' order."""
+    total = {}
+    for r in rows:
+        t = total.setdefault(r["code"], [0, 0.0])
+        t[0] += r["validated"]
+        t[1] += r["seconds_synthesis"] + r["seconds_judge"]
+    return total
+
+
+def manifest_throughput(manifest: dict) -> tuple[int, int, float]:
+    """``(validated, synthesised, CPU-seconds)`` over a built dataset's objects (kept ones and
+    skipped ones that were synthesised), as its ``manifest.json`` counts them."""
+    objs = manifest["objects"] + [o for o in manifest["skipped"] if "n_synthesized" in o]
+    sec = sum(o["seconds_synthesis"] + o["seconds_judge"] for o in objs)
+    val = sum(o.get("n_validated", 0) for o in objs)
+    syn = sum(o["n_synthesized"] for o in objs)
+    return val, syn, sec
