@@ -38,10 +38,16 @@ in the actor) and the wall time goes into the object's row;
 ``summary.csv`` reports the median over the timed objects. The extra call keeps the
 scored grasps independent of the timing (a method's output may depend on its batch);
 the simulation pool is idle while it runs (timings come before the batch is queued).
+
+In code: :class:`RunPlan` holds the run's arguments, checked when it is made;
+:func:`run_benchmark` opens the dataset, the methods and the run folder for it, scores the
+batches (:func:`score_batches`) and finishes the run (tables, summary, manifest:
+:func:`finish_run`).
 """
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import sys
 import time
@@ -62,7 +68,7 @@ from dgtr.grasp import MAX_SCALE, MIN_SCALE, GraspBatch, valid_scale_mask
 from dgtr.errors import UsageError
 from dgtr.provenance import code_version, git_commit, hardware, package_versions
 
-__all__ = ["run_benchmark", "dataset_digest"]
+__all__ = ["run_benchmark", "RunPlan", "OpenRun", "score_batches", "finish_run", "dataset_digest"]
 
 
 def _check_output(label: str, obs, out) -> list[GraspBatch]:
@@ -130,6 +136,133 @@ def _build_methods(methods: list[MethodSpec], ds, stack: contextlib.ExitStack, *
     return built
 
 
+@dataclasses.dataclass(frozen=True)
+class RunPlan:
+    """The arguments of one benchmark run (:func:`run_benchmark` documents each), checked
+    when the plan is made: a bad value raises :class:`~dgtr.errors.UsageError` naming it,
+    before any dataset, method or folder is opened."""
+
+    dataset: str
+    methods: list[MethodSpec]
+    out: str | Path
+    protocol: str = "dexgraspnet"
+    protocol_overrides: dict | None = None
+    grasps_per_object: int | None = None
+    max_objects: int | None = None
+    objects: list[str] | None = None
+    seed: int = 0
+    workers: int | None = None
+    batch_objects: int = 8
+    force: bool = False
+    progress: bool = True
+    timing_objects: int = 10
+    executor: str = "local"
+    address: str | None = None
+    inference: str = "driver"
+    inference_gpus: float = 1.0
+
+    def __post_init__(self):
+        for name in ("grasps_per_object", "max_objects", "workers", "batch_objects"):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+                raise UsageError(f"{name}: expected a positive integer, got {v!r}")
+        if self.executor not in ("local", "ray"):
+            raise UsageError(f"executor: expected local or ray, got {self.executor!r}")
+        if self.address is not None and self.executor != "ray":
+            raise UsageError("address: only with executor ray")
+        if self.inference not in ("driver", "ray"):
+            raise UsageError(f"inference: expected driver or ray, got {self.inference!r}")
+        if self.inference == "ray" and self.executor != "ray":
+            raise UsageError("inference ray: only with executor ray (the actors live on the Ray cluster)")
+        if self.inference == "driver" and self.inference_gpus != 1.0:
+            raise UsageError("inference_gpus: only with inference ray")
+        gpus = self.inference_gpus
+        if isinstance(gpus, bool) or not isinstance(gpus, (int, float)) or not gpus >= 0:
+            raise UsageError(f"inference_gpus: expected a number >= 0, got {gpus!r}")
+        t = self.timing_objects
+        if isinstance(t, bool) or not isinstance(t, int) or t < 0:
+            raise UsageError(f"timing_objects: expected a non-negative integer, got {t!r}")
+
+    @property
+    def labels(self) -> list[str]:
+        return [m.label for m in self.methods]
+
+
+@dataclasses.dataclass
+class OpenRun:
+    """A plan with its dataset, protocol, built methods and run folder opened.
+
+    ``codes``: the objects evaluated; ``batches``: them in groups of ``batch_objects``;
+    ``timed``: the codes that get a batch-1 timing; ``order``: every (label, code), the
+    tables' row order; ``out``: the run folder's path; ``with_points``: whether some method
+    reads the observations' clouds (else none is sampled: gt, file: only)."""
+
+    ds: object
+    proto: object
+    built: list[GraspMethod]
+    with_points: bool
+    codes: list[str]
+    batches: list[list[str]]
+    timed: set[str]
+    order: list[tuple[str, str]]
+    folder: RunFolder
+    out: Path
+
+
+def _select_codes(plan: RunPlan, ds) -> list[str]:
+    """The dataset's codes, limited to ``plan.objects`` and then to ``plan.max_objects``."""
+    codes = ds.codes
+    if plan.objects is not None:
+        unknown = sorted(set(plan.objects) - set(codes))
+        if unknown:
+            raise UsageError(f"objects: {len(unknown)} code(s) not in {plan.dataset}: {', '.join(unknown[:5])}"
+                             f"{' ...' if len(unknown) > 5 else ''}")
+        codes = [c for c in codes if c in set(plan.objects)]
+    codes = codes[:plan.max_objects] if plan.max_objects else codes
+    if not codes:
+        raise UsageError(f"{plan.dataset}: no objects to evaluate")
+    return codes
+
+
+def _open_run(plan: RunPlan, stack: contextlib.ExitStack, log) -> OpenRun:
+    """Open the dataset, the protocol, the methods (failing before any work) and the run
+    folder, whose identity a resumed run must match."""
+    from sim_eval.physics.protocol import get_protocol
+
+    ds = open_dataset(plan.dataset)
+    proto = get_protocol(plan.protocol, **(plan.protocol_overrides or {}))
+    labels = plan.labels
+    if len(set(labels)) != len(labels):
+        raise UsageError(f"methods: duplicate labels in {labels}")
+    built = _build_methods(plan.methods, ds, stack, inference=plan.inference, gpus=plan.inference_gpus,
+                           address=plan.address, workers=plan.workers, log=log)  # fail before work
+    codes = _select_codes(plan, ds)
+    batches = [codes[s:s + plan.batch_objects] for s in range(0, len(codes), plan.batch_objects)]
+    order = [(label, code) for batch in batches for label in labels for code in batch]  # the tables' order
+    identity = dict(dataset_root=str(Path(ds.root).resolve()), split=ds.split,
+                    dataset_manifest_digest=ds.manifest().get("settings_digest"),
+                    dataset_digest=dataset_digest(ds, codes), objects=codes,
+                    methods=[dict(label=m.label, spec=m.spec, **b.describe()) for m, b in zip(plan.methods, built)],
+                    protocol=proto.to_dict(), grasps_per_object=plan.grasps_per_object, seed=plan.seed,
+                    observation_points=OBSERVATION_POINTS, batch_objects=plan.batch_objects,
+                    timing_objects=plan.timing_objects, code=code_version())
+    folder = RunFolder(plan.out, identity).open(force=plan.force)
+    return OpenRun(ds=ds, proto=proto, built=built, with_points=any(b.uses_points for b in built), codes=codes,
+                   batches=batches, timed=set(codes[:plan.timing_objects]), order=order, folder=folder,
+                   out=folder.out)
+
+
+def _start_manifest(plan: RunPlan, run: OpenRun) -> dict:
+    """The run's provenance as this attempt starts (``finish_run`` adds its end)."""
+    return dict(command=sys.argv, dataset=plan.dataset, max_objects=plan.max_objects, workers=plan.workers,
+                executor=plan.executor, address=plan.address,
+                git_commit=git_commit(), hardware=hardware(),
+                versions=package_versions(), started=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                resumed_with=len(run.folder.done),
+                inference={m.label: getattr(b, "location", dict(where="driver"))
+                           for m, b in zip(plan.methods, run.built)})
+
+
 def run_benchmark(*, dataset: str, methods: list[MethodSpec], protocol: str = "dexgraspnet",
                   protocol_overrides: dict | None = None, grasps_per_object: int | None = None,
                   max_objects: int | None = None, objects: list[str] | None = None, seed: int = 0,
@@ -155,149 +288,136 @@ def run_benchmark(*, dataset: str, methods: list[MethodSpec], protocol: str = "d
     it (where the actor's node installs the package, and so the shipped checkpoints, at
     the driver's paths), so a run may be resumed with the other.
     """
-    from sim_eval.physics.pool import HoldTestPool, RayHoldTestPool
-    from sim_eval.physics.protocol import get_protocol
-
     log = log or (lambda line: print(line, file=sys.stderr, flush=True))
     t_start = time.time()
-    for name, v in (("grasps_per_object", grasps_per_object), ("max_objects", max_objects),
-                    ("workers", workers), ("batch_objects", batch_objects)):
-        if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
-            raise UsageError(f"{name}: expected a positive integer, got {v!r}")
-    if executor not in ("local", "ray"):
-        raise UsageError(f"executor: expected local or ray, got {executor!r}")
-    if address is not None and executor != "ray":
-        raise UsageError("address: only with executor ray")
-    if inference not in ("driver", "ray"):
-        raise UsageError(f"inference: expected driver or ray, got {inference!r}")
-    if inference == "ray" and executor != "ray":
-        raise UsageError("inference ray: only with executor ray (the actors live on the Ray cluster)")
-    if inference == "driver" and inference_gpus != 1.0:
-        raise UsageError("inference_gpus: only with inference ray")
-    if isinstance(inference_gpus, bool) or not isinstance(inference_gpus, (int, float)) or not inference_gpus >= 0:
-        raise UsageError(f"inference_gpus: expected a number >= 0, got {inference_gpus!r}")
-    if isinstance(timing_objects, bool) or not isinstance(timing_objects, int) or timing_objects < 0:
-        raise UsageError(f"timing_objects: expected a non-negative integer, got {timing_objects!r}")
+    plan = RunPlan(dataset=dataset, methods=methods, out=out, protocol=protocol,
+                   protocol_overrides=protocol_overrides, grasps_per_object=grasps_per_object,
+                   max_objects=max_objects, objects=objects, seed=seed, workers=workers,
+                   batch_objects=batch_objects, force=force, progress=progress, timing_objects=timing_objects,
+                   executor=executor, address=address, inference=inference, inference_gpus=inference_gpus)
     with contextlib.ExitStack() as stack:
-        ds = open_dataset(dataset)
-        proto = get_protocol(protocol, **(protocol_overrides or {}))
-        labels = [m.label for m in methods]
-        if len(set(labels)) != len(labels):
-            raise UsageError(f"methods: duplicate labels in {labels}")
-        built = _build_methods(methods, ds, stack, inference=inference, gpus=inference_gpus, address=address,
-                               workers=workers, log=log)  # fail before work
-        with_points = any(b.uses_points for b in built)  # else no cloud is sampled (gt, file: only)
-        codes = ds.codes
-        if objects is not None:
-            unknown = sorted(set(objects) - set(codes))
-            if unknown:
-                raise UsageError(f"objects: {len(unknown)} code(s) not in {dataset}: {', '.join(unknown[:5])}"
-                                 f"{' ...' if len(unknown) > 5 else ''}")
-            codes = [c for c in codes if c in set(objects)]
-        codes = codes[:max_objects] if max_objects else codes
-        if not codes:
-            raise UsageError(f"{dataset}: no objects to evaluate")
-        batches = [codes[s:s + batch_objects] for s in range(0, len(codes), batch_objects)]
-        timed = set(codes[:timing_objects])
-        order = [(label, code) for batch in batches for label in labels for code in batch]  # the tables' order
-        identity = dict(dataset_root=str(Path(ds.root).resolve()), split=ds.split,
-                        dataset_manifest_digest=ds.manifest().get("settings_digest"),
-                        dataset_digest=dataset_digest(ds, codes), objects=codes,
-                        methods=[dict(label=m.label, spec=m.spec, **b.describe()) for m, b in zip(methods, built)],
-                        protocol=proto.to_dict(), grasps_per_object=grasps_per_object, seed=seed,
-                        observation_points=OBSERVATION_POINTS, batch_objects=batch_objects, timing_objects=timing_objects,
-                        code=code_version())
-        folder = RunFolder(out, identity).open(force=force)
-        out = folder.out
-        if folder.finished:
-            log(f"{out}: this run is already complete; its tables are unchanged (pass --force to run it again)")
-            return summarise_run(out, protocol=proto.name, methods=labels)
-        if folder.done:
-            log(f"{out}: resuming: {len(folder.done)} of {len(order)} (method, object) results already committed")
-        manifest = dict(command=sys.argv, dataset=dataset, max_objects=max_objects, workers=workers, executor=executor,
-                        address=address,
-                        git_commit=git_commit(), hardware=hardware(),
-                        versions=package_versions(), started=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                        resumed_with=len(folder.done),
-                        inference={m.label: getattr(b, "location", dict(where="driver"))
-                                   for m, b in zip(methods, built)})
-        folder.write_manifest(manifest)
-        bar = None
-        if progress:
-            from tqdm import tqdm
+        run = _open_run(plan, stack, log)
+        if run.folder.finished:
+            log(f"{run.out}: this run is already complete; its tables are unchanged (pass --force to run it again)")
+            return summarise_run(run.out, protocol=run.proto.name, methods=plan.labels)
+        if run.folder.done:
+            log(f"{run.out}: resuming: {len(run.folder.done)} of {len(run.order)} (method, object) results "
+                "already committed")
+        manifest = _start_manifest(plan, run)
+        run.folder.write_manifest(manifest)
+        predict_s, skipped_scales = score_batches(plan, run, log)
+        return finish_run(plan, run, manifest, predict_s=predict_s, skipped_scales=skipped_scales,
+                          t_start=t_start, log=log)
 
-            bar = tqdm(total=len(order), initial=len(folder.done), desc="bench run", unit="obj", file=sys.stderr)
-        predict_s = {m.label: 0.0 for m in methods}
-        skipped_scales: dict[str, int] = {}
-        try:
-            pool_ = (RayHoldTestPool(address=address, workers=workers) if executor == "ray"
-                     else HoldTestPool(workers=workers))
-            with pool_ as pool:
-                for batch in batches:
-                    todo = {label: [c for c in batch if (label, c) not in folder.done] for label in labels}
-                    if not any(todo.values()):
+
+def score_batches(plan: RunPlan, run: OpenRun, log) -> tuple[dict[str, float], dict[str, int]]:
+    """Score every batch with (method, object) results still to commit, in order; the run
+    folder is closed at the end, also on an error. Returns each method's seconds in its
+    batch ``predict`` calls and, per object, the dataset grasps at invalid scales."""
+    from sim_eval.physics.pool import HoldTestPool, RayHoldTestPool
+
+    bar = None
+    if plan.progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(run.order), initial=len(run.folder.done), desc="bench run", unit="obj", file=sys.stderr)
+    predict_s = {label: 0.0 for label in plan.labels}
+    skipped_scales: dict[str, int] = {}
+    try:
+        pool_ = (RayHoldTestPool(address=plan.address, workers=plan.workers) if plan.executor == "ray"
+                 else HoldTestPool(workers=plan.workers))
+        with pool_ as pool:
+            for batch in run.batches:
+                todo = {label: [c for c in batch if (label, c) not in run.folder.done] for label in plan.labels}
+                if not any(todo.values()):
+                    continue
+                objs = {c: run.ds.load_object(c) for c in batch}
+                obs = {c: _observe(plan, run, c, objs[c], skipped_scales, log) for c in batch}
+                flat = [o for c in batch for o in obs[c]]
+                for spec, method in zip(plan.methods, run.built):
+                    if not todo[spec.label]:
                         continue
-                    objs = {c: ds.load_object(c) for c in batch}
-                    obs = {}
-                    for c in batch:
-                        scales = ds.grasps(c, dtype=torch.float64).scale.numpy()
-                        n_bad = int((~valid_scale_mask(scales)).sum())
-                        if n_bad and c not in skipped_scales:
-                            skipped_scales[c] = n_bad
-                            log(f"{c}: {n_bad} of the dataset's grasps have a scale that is not finite or outside "
-                                f"[{MIN_SCALE:g}, {MAX_SCALE:g}]; no observation is made at those scales")
-                        obs[c] = observations(c, objs[c], scales, seed=seed, points=with_points)
-                    flat = [o for c in batch for o in obs[c]]
-                    for spec, method in zip(methods, built):
-                        if not todo[spec.label]:
-                            continue
-                        # the whole batch, always: a method's output may depend on its batch
-                        t0 = time.perf_counter()
-                        preds = _check_output(spec.label, flat, method.predict(flat, seed=seed))
-                        predict_s[spec.label] += time.perf_counter() - t0
-                        parts_of, t_inf = {}, {}
-                        i = 0
-                        for code in batch:
-                            parts = preds[i:i + len(obs[code])]
-                            i += len(obs[code])
-                            if code not in todo[spec.label]:
-                                continue
-                            parts_of[code] = [p[:grasps_per_object] if grasps_per_object else p for p in parts]
-                            if code in timed:  # batch 1, same seed, output discarded (module doc)
-                                t_inf[code] = method.timed_predict(obs[code], seed=seed)
-                        # every object of the batch to the workers at once, then committed in order
-                        queued = {}
-                        for code, parts in parts_of.items():
-                            grasps = GraspBatch.cat(parts) if parts else None
-                            save_prediction(out / "predictions" / spec.label / f"{code}.npz",
-                                            grasps if grasps is not None else GraspBatch.empty())
-                            if grasps is not None and len(grasps):
-                                queued[code] = (grasps, pool.submit(objs[code], grasps, protocol=proto, q1=True))
-                        for code in parts_of:
-                            if code not in queued:
-                                folder.commit(spec.label, code, [], empty_object_row(spec.label, code, t_inf.get(code)))
-                            else:
-                                grasps, handle = queued[code]
-                                r = object_metrics(grasps, pool.collect(handle))
-                                scales = grasps.scale.double().cpu().numpy()
-                                folder.commit(spec.label, code, grasp_rows(spec.label, code, scales, r),
-                                              object_row(spec.label, code, r, t_inf.get(code)))
-                            if bar:
-                                bar.update(1)
-        finally:
-            folder.close()
-            if bar:
-                bar.close()
-        for spec, method in zip(methods, built):
-            for note in method.run_notes(codes):
-                log(f"{spec.label}: {note}")
-        folder.write_tables(order, GRASP_COLUMNS, OBJECT_COLUMNS)
-        rows = summarise_run(out, protocol=proto.name, methods=labels)
-        write_summary_md(out / "summary.md", rows, title=f"{dataset}, protocol {proto.name}, {len(codes)} objects")
-        write_summary(out / "summary.csv", rows)  # last: a run with a summary.csv is complete
-        manifest["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
-        manifest["seconds"] = round(time.time() - t_start, 1)
-        manifest["predict_seconds"] = {k: round(v, 3) for k, v in predict_s.items()}
-        manifest["dataset_grasps_at_invalid_scales"] = skipped_scales  # this attempt's objects
-        folder.write_manifest(manifest)
-        return rows
+                    # the whole batch, always: a method's output may depend on its batch
+                    t0 = time.perf_counter()
+                    preds = _check_output(spec.label, flat, method.predict(flat, seed=plan.seed))
+                    predict_s[spec.label] += time.perf_counter() - t0
+                    parts_of, t_inf = _split_predictions(plan, run, method, batch, todo[spec.label], obs, preds)
+                    _judge_and_commit(run, pool, spec.label, parts_of, t_inf, objs, bar)
+    finally:
+        run.folder.close()
+        if bar:
+            bar.close()
+    return predict_s, skipped_scales
+
+
+def _observe(plan: RunPlan, run: OpenRun, code: str, obj, skipped_scales: dict[str, int], log) -> list:
+    """One observation per valid scale of ``code``'s grasps; the invalid scales are noted once."""
+    scales = run.ds.grasps(code, dtype=torch.float64).scale.numpy()
+    n_bad = int((~valid_scale_mask(scales)).sum())
+    if n_bad and code not in skipped_scales:
+        skipped_scales[code] = n_bad
+        log(f"{code}: {n_bad} of the dataset's grasps have a scale that is not finite or outside "
+            f"[{MIN_SCALE:g}, {MAX_SCALE:g}]; no observation is made at those scales")
+    return observations(code, obj, scales, seed=plan.seed, points=run.with_points)
+
+
+def _split_predictions(plan: RunPlan, run: OpenRun, method: GraspMethod, batch: list[str], todo: list[str],
+                       obs: dict, preds: list[GraspBatch]) -> tuple[dict, dict]:
+    """A batch's predictions -> ``{code: [GraspBatch per observation]}`` for the codes still
+    to do (each cut to ``grasps_per_object``), and the batch-1 timings of the timed ones."""
+    parts_of, t_inf = {}, {}
+    i = 0
+    for code in batch:
+        parts = preds[i:i + len(obs[code])]
+        i += len(obs[code])
+        if code not in todo:
+            continue
+        gpo = plan.grasps_per_object
+        parts_of[code] = [p[:gpo] if gpo else p for p in parts]
+        if code in run.timed:  # batch 1, same seed, output discarded (module doc)
+            t_inf[code] = method.timed_predict(obs[code], seed=plan.seed)
+    return parts_of, t_inf
+
+
+def _judge_and_commit(run: OpenRun, pool, label: str, parts_of: dict, t_inf: dict, objs: dict, bar) -> None:
+    """Save each object's grasps, queue every object at once in the pool, then commit the
+    objects in order as their results come back."""
+    queued = {}
+    for code, parts in parts_of.items():
+        grasps = GraspBatch.cat(parts) if parts else None
+        save_prediction(run.out / "predictions" / label / f"{code}.npz",
+                        grasps if grasps is not None else GraspBatch.empty())
+        if grasps is not None and len(grasps):
+            queued[code] = (grasps, pool.submit(objs[code], grasps, protocol=run.proto, q1=True))
+    for code in parts_of:
+        if code not in queued:
+            run.folder.commit(label, code, [], empty_object_row(label, code, t_inf.get(code)))
+        else:
+            grasps, handle = queued[code]
+            r = object_metrics(grasps, pool.collect(handle))
+            scales = grasps.scale.double().cpu().numpy()
+            run.folder.commit(label, code, grasp_rows(label, code, scales, r),
+                              object_row(label, code, r, t_inf.get(code)))
+        if bar:
+            bar.update(1)
+
+
+def finish_run(plan: RunPlan, run: OpenRun, manifest: dict, *, predict_s: dict[str, float],
+               skipped_scales: dict[str, int], t_start: float, log) -> list[dict]:
+    """The methods' notes, the three tables, summary.md and summary.csv (last: a run with a
+    summary.csv is complete) and the manifest's end; returns the summary rows."""
+    for spec, method in zip(plan.methods, run.built):
+        for note in method.run_notes(run.codes):
+            log(f"{spec.label}: {note}")
+    out, proto = run.out, run.proto
+    run.folder.write_tables(run.order, GRASP_COLUMNS, OBJECT_COLUMNS)
+    rows = summarise_run(out, protocol=proto.name, methods=plan.labels)
+    write_summary_md(out / "summary.md", rows,
+                     title=f"{plan.dataset}, protocol {proto.name}, {len(run.codes)} objects")
+    write_summary(out / "summary.csv", rows)  # last: a run with a summary.csv is complete
+    manifest["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+    manifest["seconds"] = round(time.time() - t_start, 1)
+    manifest["predict_seconds"] = {k: round(v, 3) for k, v in predict_s.items()}
+    manifest["dataset_grasps_at_invalid_scales"] = skipped_scales  # this attempt's objects
+    run.folder.write_manifest(manifest)
+    return rows
