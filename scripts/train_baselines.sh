@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Train every baseline of Table 1 with this project's trainer (baselines/training.py) on
+# Train every baseline of Table 1 with this project's one trainer (dgtr/learning/trainer.py) on
 # DGTR's data (mini:train-full, the same 10 validation objects), one after another on one
 # CPU thread each, then ship each into baselines/weights/<name>/ (float16 weights, config,
 # loss log, split). Usage:

@@ -11,8 +11,7 @@ import torch
 
 from dgtr.learning.checkpoint import save_checkpoint
 from dgtr.learning.method import MethodError, MethodUsageError, Observation
-from dgtr.learning.registry import build_method
-from dgtr.learning.registry import get_recipe, trainable_methods
+from dgtr.learning.registry import build_method, get_recipe, trainable_methods
 from dgtr.learning.trainer import Trainer
 from dgtr.data.fixture import make_fixture
 from dgtr.hand.joints import joint_limits

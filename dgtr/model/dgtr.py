@@ -47,7 +47,7 @@ class DGTRConfig:
 
     ``n_points`` is the cloud size the data gives (the model accepts any ``P >=
     sa_centroids[0]``). ``sa_batch_norm``: BatchNorm in the set-abstraction MLPs (see
-    :mod:`dgtr.model.pointnet2`).
+    :mod:`dgtr.learning.pointnet2`).
     """
     n_points: int = 4096
     sa_centroids: tuple[int, ...] = (1024, 512, 128)

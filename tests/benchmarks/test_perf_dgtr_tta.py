@@ -50,13 +50,14 @@ def test_forward_batch1(benchmark, cloud, config):
 @pytest.mark.parametrize("stage", ["dmt", "smpt"])
 @pytest.mark.benchmark(group="dgtr-ratios")
 def test_train_step_shipped_batch32(benchmark, stage, tmp_path):
-    from dgtr.model.train import Trainer
+    from dgtr.learning.registry import get_recipe
+    from dgtr.learning.trainer import Trainer
 
     disabled = benchmark.disabled
     cfg = TrainConfig.from_toml(SHIPPED).override(
         ["train.dmt_steps=1", "train.smw_steps=0", "train.smpt_steps=100", "train.threads=0"]
         + (["train.batch_size=2"] if disabled else []))
-    trainer = Trainer(cfg, tmp_path, progress=False, log=lambda _: None)
+    trainer = Trainer(get_recipe("dgtr"), cfg, tmp_path, progress=False, log=lambda _: None)
     if stage == "smpt":
         trainer.train_step()  # DMT's one step; the next records the matching
 
