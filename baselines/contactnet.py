@@ -30,7 +30,7 @@ import dataclasses
 import torch
 from torch import nn
 
-from baselines.common import ObjectEncoder, mlp, random_rotations
+from baselines.common import ObjectEncoder, mlp
 from baselines.recipe import BaselineRecipe
 from dgtr.learning.config import MethodConfig
 from dgtr.grasp import GraspBatch

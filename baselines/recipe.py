@@ -14,7 +14,7 @@ import torch
 
 from dgtr.errors import UsageError
 from dgtr.learning.config import MethodConfig, TrainerSettings
-from dgtr.learning.trainer import Recipe
+from dgtr.learning.recipe import Recipe
 
 __all__ = ["BaselineTrainSettings", "BaselineRecipe", "sample_batch"]
 

@@ -180,3 +180,17 @@ def test_checkpoint_never_executes_pickled_code(tmp_path, monkeypatch):
     with pytest.raises(CheckpointError, match="refused or unreadable weights"):
         load_checkpoint(path)
     assert not (tmp_path / "PWNED").exists()
+
+
+def test_bench_train_names_what_it_can_train(tmp_path, capsys):
+    """`bench train` takes the names the registry gives a recipe; others are refused with
+    the list (exit 2), a method that learns nothing by name."""
+    from dgtr.learning.registry import get_recipe, trainable_methods
+
+    assert set(trainable_methods()) == {"dgtr", "ddg", "grasptta", "unidexgrasp", "scenediffuser", "contactnet"}
+    assert get_recipe("ddg").name == "ddg" and get_recipe("contactnet").name == "contactnet"
+    assert main(["train", "ddgg", "--out", str(tmp_path / "a")]) == 2
+    assert "Did you mean ddg?" in capsys.readouterr().err
+    assert main(["train", "gt", "--out", str(tmp_path / "b")]) == 2
+    assert "'gt' has no training recipe" in capsys.readouterr().err
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()

@@ -157,6 +157,9 @@ def get_recipe(name: str):
     as ``name``, or a component recipe one of them declares (``components``, e.g. the
     ContactNet that GraspTTA and UniDexGrasp share). Raises with the trainable names."""
     trainable = trainable_methods()
+    if name not in trainable and name in available_methods():
+        raise MethodUsageError(f"method {name!r} has no training recipe (nothing of it is learned). "
+                               f"Trainable: {', '.join(trainable)}")
     if name not in trainable:
         close = difflib.get_close_matches(name, list(trainable), n=3)
         hint = f" Did you mean {', '.join(close)}?" if close else ""

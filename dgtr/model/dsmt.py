@@ -1,4 +1,4 @@
-"""DSMT, DGTR's training, as a :class:`~dgtr.learning.trainer.Recipe` of the one trainer.
+"""DSMT, DGTR's training, as a :class:`~dgtr.learning.recipe.Recipe` of the one trainer.
 
 Three stages (:class:`~dgtr.model.config.TrainSettings`), one optimiser and one schedule:
 
@@ -22,7 +22,7 @@ from __future__ import annotations
 import torch
 
 from dgtr.geometry.rotations import random_rotations
-from dgtr.learning.trainer import Recipe, Stage
+from dgtr.learning.recipe import Recipe, Stage
 from dgtr.model.config import DGTRSections
 
 __all__ = ["DSMT", "STAGES", "rotate_batch"]
