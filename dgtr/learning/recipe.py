@@ -31,8 +31,11 @@ class Recipe:
     :class:`~dgtr.learning.config.TrainerSettings` subclass) and ``LossConfig`` (frozen
     dataclasses: the ``[model]``, ``[train]``, ``[loss]`` sections), ``train_defaults``
     (this method's defaults for ``[train]`` keys). ``name`` is the checkpoint's method
-    name: the name the method is registered under (set by the registry), or a class
-    attribute for a recipe that is no method of its own (ContactNet)."""
+    name: the name the method is registered under (given by the registry and the method
+    adapter, :meth:`named`), or the class attribute ``checkpoint_name`` of a recipe that
+    is no method of its own (ContactNet's). The hooks' ``trainer`` is the running
+    :class:`~dgtr.learning.trainer.Trainer` (its ``cfg``, ``data``, ``model``, ``hand``,
+    ``device``, ``train_items``, ...)."""
 
     ModelConfig: type = object
     TrainSettings: type = object
