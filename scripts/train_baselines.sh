@@ -11,9 +11,10 @@
 set -euo pipefail
 RUNS=${1:-runs}
 shift || true
-METHODS=${*:-contactnet ddg grasptta unidexgrasp scenediffuser}
 cd "$(dirname "$0")/.."
 . .venv/bin/activate
+# default: every baseline recipe the registry knows (bench train's names, less dgtr)
+METHODS=${*:-$(python -c "from dgtr.learning.registry import trainable_methods as t; print(*(n for n in t() if n != 'dgtr'))")}
 for m in $METHODS; do
   bench train "$m" --out "$RUNS/$m"
   bench ship "$m" "$RUNS/$m" --out "baselines/weights/$m"
