@@ -77,3 +77,23 @@ def random_rotations(n: int, *, seed: int = 0, dtype=torch.float64) -> torch.Ten
 
     g = torch.Generator().manual_seed(seed)
     return quaternion_to_matrix(torch.randn(n, 4, generator=g, dtype=dtype))
+
+
+def torchrun_train(method: str, config: Path, out: Path, *, ranks: int = 2):
+    """``torchrun --nproc_per_node=ranks -m bench train METHOD --config CONFIG --out OUT``
+    on the CPU (gloo, loopback, one thread per rank); returns the completed process."""
+    import os
+    import socket
+    import subprocess
+    import sys
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    for k in ("WORLD_SIZE", "RANK", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT"):
+        env.pop(k, None)
+    return subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nnodes=1", f"--nproc_per_node={ranks}",
+                           "--master_addr=127.0.0.1", f"--master_port={port}", "-m", "bench", "train", method,
+                           "--config", str(config), "--out", str(out)],
+                          capture_output=True, text=True, env=env, timeout=300)

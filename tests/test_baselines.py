@@ -262,23 +262,11 @@ def test_torchrun_trains_a_baseline_whose_loss_calls_submodules(fx, tmp_path):
     """Two gloo ranks of the one trainer on SceneDiffuser, whose loss calls the model's
     submodules (``model.memory``): the gradients are averaged after backward, so this
     runs (under DistributedDataParallel's hooks it would not sync them)."""
-    import os
-    import socket
-    import subprocess
-    import sys
+    from conftest import torchrun_train
 
     recipe, cfg = tiny_config("scenediffuser", fx, "train.steps=2", "train.batch_size=4", "train.val_objects=0")
     cfg.dump_toml(tmp_path / "c.toml")
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    env = dict(os.environ, OMP_NUM_THREADS="1")
-    for k in ("WORLD_SIZE", "RANK", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT"):
-        env.pop(k, None)
-    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nnodes=1", "--nproc_per_node=2",
-                        "--master_addr=127.0.0.1", f"--master_port={port}", "-m", "bench", "train", "scenediffuser",
-                        "--config", str(tmp_path / "c.toml"), "--out", str(tmp_path / "two")],
-                       capture_output=True, text=True, env=env, timeout=300)
+    r = torchrun_train("scenediffuser", tmp_path / "c.toml", tmp_path / "two")
     assert r.returncode == 0, r.stderr[-3000:]
     assert r.stdout.count("wrote ") == 1
     rows = list(csv.DictReader((tmp_path / "two" / "losses.csv").open()))

@@ -173,26 +173,13 @@ def test_torchrun_two_gloo_ranks_equal_one_process(fx, tmp_path):
     """``torchrun --nproc_per_node=2`` (gloo, CPU) trains to the single-process weights:
     each rank's share of the batch, its loss scaled by its share of the matched pairs,
     DDP's averaged gradient (no BatchNorm, no dropout: they see per-rank batches)."""
-    import os
-    import socket
-    import subprocess
-    import sys
-
+    from conftest import torchrun_train
     from dgtr.learning.checkpoint import load_checkpoint
 
     cfg = tiny(fx, "model.sa_batch_norm=false", "model.dropout=0.0", "train.batch_size=4", "train.val_objects=0")
     cfg.dump_toml(tmp_path / "c.toml")
     Trainer(cfg, tmp_path / "one", progress=False, log=lambda _: None).run()
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    env = dict(os.environ, OMP_NUM_THREADS="1")
-    for k in ("WORLD_SIZE", "RANK", "LOCAL_RANK", "MASTER_ADDR", "MASTER_PORT"):
-        env.pop(k, None)
-    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nnodes=1", "--nproc_per_node=2",
-                        "--master_addr=127.0.0.1", f"--master_port={port}", "-m", "bench", "train", "dgtr",
-                        "--config", str(tmp_path / "c.toml"), "--out", str(tmp_path / "two")],
-                       capture_output=True, text=True, env=env, timeout=300)
+    r = torchrun_train("dgtr", tmp_path / "c.toml", tmp_path / "two")
     assert r.returncode == 0, r.stderr[-3000:]
     assert r.stdout.count("wrote ") == 1  # rank 0 alone reports (and writes)
     # the same losses step by step (global-batch means on rank 0's log), within float noise
