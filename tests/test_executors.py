@@ -99,7 +99,7 @@ def test_an_actors_error_comes_back_as_the_methods_own(fixture_root, tmp_path, c
     assert main(["run", "--dataset", f"dexgraspnet:{fixture_root}", "--methods", "dgtr", "--out", str(tmp_path / "x"),
                  "--executor", "ray", "--workers", "1", "--inference", "ray", "--inference-gpus", "0",
                  "--method-arg", f"dgtr.checkpoint={tmp_path / 'nothing'}"]) == 1
-    assert "no DGTR checkpoint" in capsys.readouterr().err
+    assert "no dgtr checkpoint (train one with `bench train dgtr" in capsys.readouterr().err
 
 
 def test_unwrap_keeps_the_error_class():
