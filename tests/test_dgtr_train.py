@@ -302,3 +302,13 @@ def test_max_objects_subsets_after_the_validation_split(tmp_path):
     assert len({c.split("-")[1] for c in tr.split["train"]}) == 12  # every kind is kept
     with pytest.raises(UsageError, match="max_objects"):
         Trainer(cfg.override(["train.max_objects=-1"]), tmp_path / "bad", progress=False, log=lambda s: None)
+
+
+def test_drop_last_keeps_every_batch_full(fx, tmp_path):
+    tr = Trainer(tiny(fx, "train.batch_size=3", "train.drop_last=true"), tmp_path / "run", progress=False,
+                 log=lambda s: None)
+    n = len(tr.train_items)
+    assert n % 3 and tr.steps_per_epoch() == n // 3
+    assert all(len(tr.batch_of(s)) == 3 for s in range(3 * tr.steps_per_epoch()))
+    short = Trainer(tiny(fx, "train.batch_size=3"), tmp_path / "short", progress=False, log=lambda s: None)
+    assert len(short.batch_of(short.steps_per_epoch() - 1)) == n % 3  # the default keeps a short last batch

@@ -141,7 +141,8 @@ class Trainer:
         return t.lr * (t.min_lr_ratio + (1 - t.min_lr_ratio) * 0.5 * (1 + math.cos(math.pi * x)))
 
     def steps_per_epoch(self) -> int:
-        return max(1, math.ceil(len(self.train_items) / self.cfg.train.batch_size))
+        n, bs = len(self.train_items), self.cfg.train.batch_size
+        return max(1, n // bs if self.cfg.train.drop_last else math.ceil(n / bs))
 
     def batch_of(self, step: int) -> list[int]:
         """The training items of optimiser step ``step`` (fixed by the seed and the step)."""
