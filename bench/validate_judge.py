@@ -22,7 +22,6 @@ from __future__ import annotations
 import dataclasses
 import time
 
-import numpy as np
 import torch
 
 from dgtr.data.dexgraspnet import DexGraspNetDataset

@@ -21,7 +21,7 @@ import pytest
 import torch
 
 from bench.cli import main
-from dgtr.data.dexgraspnet import DexGraspNetDataset, write_grasps
+from dgtr.data.dexgraspnet import DexGraspNetDataset
 from dgtr.data.fixture import make_fixture
 
 BOX = "fixture-box"

@@ -10,7 +10,7 @@ from dgtr.learning.method import MethodError, Observation
 from baselines.predictions import Predictions, load_predictions, save_prediction
 from dgtr.learning.registry import build_method, parse_method_specs
 from bench.cli import main
-from dgtr.data.dexgraspnet import DexGraspNetDataset, write_grasps
+from dgtr.data.dexgraspnet import write_grasps
 from dgtr.data.specs import open_dataset
 from dgtr.grasp import GraspBatch
 from dgtr.hand.joints import JOINT_NAMES

@@ -42,7 +42,7 @@ def profile_synthesis(source: str = "procedural:mug:0", *, scale: float = 0.1, n
     from dgtr.hand.model import HandModel
     from dgtr.objects.model import ObjectModel
     from dgtr.objects.sources import convex_pieces, load_source
-    from sim_eval.physics.hold import JudgeHands, six_direction_test
+    from sim_eval.physics.hold import six_direction_test
 
     pieces = convex_pieces(load_source(source), name=source, max_convex_hull=max_convex_hull)
     obj = ObjectModel(pieces, dtype=torch.float32)
