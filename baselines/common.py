@@ -42,13 +42,12 @@ from torch import nn
 from dgtr.geometry.rotations import matrix_to_rot6d, rot6d_to_matrix
 from dgtr.grasp import GraspBatch
 from dgtr.hand.joints import clamp_joints, denormalize_joints, normalize_joints
-from dgtr.geometry.rotations import random_rotations  # noqa: F401  (re-exported)
-from dgtr.learning.adapter import LearnedMethod, fit_cloud  # noqa: F401  (fit_cloud re-exported)
+from dgtr.learning.adapter import LearnedMethod
 from dgtr.learning.blocks import mlp  # noqa: F401  (re-exported: the baselines' MLPs are DGTR's)
 from dgtr.learning.method import MethodError
 
 __all__ = ["Baseline", "WEIGHTS_DIR", "ENCODERS", "ObjectEncoder", "GraspCodec", "GRASP_DIM", "TRANSLATION_RANGE", "hand_losses",
-           "contact_distance", "mlp", "random_rotations", "fit_cloud"]
+           "contact_distance", "mlp"]
 
 #: where the shipped baseline checkpoints live (baselines/weights/<name>/)
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"

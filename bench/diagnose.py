@@ -56,7 +56,7 @@ def load_cases(ds, codes: Sequence[str], *, seed: int = 0) -> list[ObjectCase]:
     """An :class:`ObjectCase` per code of the dataset ``ds``; objects without a valid
     grasp scale are skipped."""
     from bench.evaluate import observations
-    from dgtr.grasp import scale_key
+    from dgtr.grasp import group_by_scale
 
     out = []
     for code in codes:
@@ -64,9 +64,8 @@ def load_cases(ds, codes: Sequence[str], *, seed: int = 0) -> list[ObjectCase]:
         obs = observations(code, obj, grasps.scale.numpy(), seed=seed)
         if not obs:
             continue
-        o = obs[0]
-        keep = torch.as_tensor([scale_key(float(s)) == scale_key(o.scale) for s in grasps.scale])
-        out.append(ObjectCase(code, obj, o, grasps[keep]))
+        keep = torch.as_tensor(group_by_scale(grasps.scale)[obs[0].scale])  # the grasps at its smallest scale
+        out.append(ObjectCase(code, obj, obs[0], grasps[keep]))
     return out
 
 
@@ -127,30 +126,25 @@ def _penetration(hands, obj, g: GraspBatch) -> tuple[np.ndarray, np.ndarray]:
 def swap_test(preds: Sequence[GraspBatch], cases: Sequence[ObjectCase], *, pool=None, protocol=None,
               hands=None) -> dict[str, dict[str, float]]:
     """``{"own": figures, "swapped": figures}`` with ``pen_cm``, ``hand_depth_cm``,
-    ``eta_np`` and, with a ``pool`` (simulation), ``success_any`` (module doc)."""
-    from sim_eval.metrics.penetration import eta_np
+    ``eta_np`` and, with a ``pool`` (simulation, every job queued at once), ``success_any``
+    (module doc)."""
+    from sim_eval.metrics.penetration import eta_np, pen_cm
 
     hands = hands or _hands()
     out = {}
-    for which in ("own", "swapped"):
-        pens, depths, succ = [], [], []
-        for i, p in enumerate(preds):
-            if not len(p):
-                continue
-            c = cases[i] if which == "own" else cases[(i + 1) % len(cases)]
-            g = _at_scale(p, c.observation.scale)
-            if pool is not None:
-                r = pool.run(c.obj, g, protocol=protocol)
-                pen, depth = r.penetration_m * 100, r.hand_depth_m * 100
-                succ.append(np.asarray(r.success_any, dtype=np.float64))
-            else:
-                pen, depth = _penetration(hands, c.obj, g)
-            pens.append(np.maximum(np.asarray(pen, np.float64), 0.0))
-            depths.append(np.maximum(np.asarray(depth, np.float64), 0.0))
+    for which, shift in (("own", 0), ("swapped", 1)):
+        jobs = [(cases[(i + shift) % len(cases)], p) for i, p in enumerate(preds) if len(p)]
+        jobs = [(c.obj, _at_scale(p, c.observation.scale)) for c, p in jobs]
+        if pool is not None:
+            results = list(pool.run_many(jobs, protocol=protocol))
+            pens = [pen_cm(r.penetration_m) for r in results]
+            depths = [pen_cm(r.hand_depth_m) for r in results]
+        else:
+            pens, depths = zip(*(_penetration(hands, obj, g) for obj, g in jobs))
         pen, depth = np.concatenate(pens), np.concatenate(depths)
         fig = dict(pen_cm=float(np.nanmean(pen)), hand_depth_cm=float(np.nanmean(depth)), eta_np=eta_np(pen, depth))
-        if succ:
-            fig["success_any"] = float(100 * np.concatenate(succ).mean())
+        if pool is not None:
+            fig["success_any"] = float(100 * np.concatenate([r.success_any for r in results]).mean())
         out[which] = fig
     return out
 

@@ -138,9 +138,26 @@ def _build_methods(methods: list[MethodSpec], ds, stack: contextlib.ExitStack, *
 
 @dataclasses.dataclass(frozen=True)
 class RunPlan:
-    """The arguments of one benchmark run (:func:`run_benchmark` documents each), checked
-    when the plan is made: a bad value raises :class:`~dgtr.errors.UsageError` naming it,
-    before any dataset, method or folder is opened."""
+    """The arguments of one benchmark run, checked when the plan is made: a bad value
+    raises :class:`~dgtr.errors.UsageError` naming it, before any dataset, method or
+    folder is opened.
+
+    ``methods``: :class:`MethodSpec` s (``dgtr.learning.registry.parse_method_specs``).
+    ``grasps_per_object``: keep the first K grasps of each (object, scale).
+    ``objects``: only these object codes (e.g. a training run's validation split); every
+    code must be in the dataset. ``max_objects`` then keeps the first N of them.
+    ``force``: discard a different (or malformed) run found in ``out`` and start over.
+    ``timing_objects``: how many objects (the first ones) get a batch-1 inference timing
+    (``t_inf_ms``; 0: none).
+    ``executor``: ``"local"`` (a process pool of ``workers``) or ``"ray"`` (Ray tasks, on
+    the cluster at ``address`` or a local instance of ``workers`` CPUs); the same tables
+    and the same resume either way.
+    ``inference``: ``"driver"`` (every method runs in this process, the default) or
+    ``"ray"`` (with ``executor="ray"``: each learned method in a Ray actor asking for
+    ``inference_gpus`` GPUs; :mod:`bench.remote`). The run's identity does not depend on
+    it (where the actor's node installs the package, and so the shipped checkpoints, at
+    the driver's paths), so a run may be resumed with the other.
+    """
 
     dataset: str
     methods: list[MethodSpec]
@@ -263,38 +280,13 @@ def _start_manifest(plan: RunPlan, run: OpenRun) -> dict:
                            for m, b in zip(plan.methods, run.built)})
 
 
-def run_benchmark(*, dataset: str, methods: list[MethodSpec], protocol: str = "dexgraspnet",
-                  protocol_overrides: dict | None = None, grasps_per_object: int | None = None,
-                  max_objects: int | None = None, objects: list[str] | None = None, seed: int = 0,
-                  workers: int | None = None, batch_objects: int = 8, out: str | Path, force: bool = False,
-                  progress: bool = True, log=None, timing_objects: int = 10, executor: str = "local",
-                  address: str | None = None, inference: str = "driver", inference_gpus: float = 1.0) -> list[dict]:
-    """Run the benchmark (see the module doc); returns the summary rows (also written).
-
-    ``methods``: :class:`MethodSpec` s (``dgtr.learning.registry.parse_method_specs``).
-    ``grasps_per_object``: keep the first K grasps of each (object, scale).
-    ``objects``: only these object codes (e.g. a training run's validation split); every
-    code must be in the dataset. ``max_objects`` then keeps the first N of them.
-    ``force``: discard a different (or malformed) run found in ``out`` and start over.
-    ``log``: called with one-line notes (resuming, already complete); default: stderr.
-    ``timing_objects``: how many objects (the first ones) get a batch-1 inference timing
-    (``t_inf_ms``; 0: none).
-    ``executor``: ``"local"`` (a process pool of ``workers``) or ``"ray"`` (Ray tasks, on
-    the cluster at ``address`` or a local instance of ``workers`` CPUs); the same tables
-    and the same resume either way.
-    ``inference``: ``"driver"`` (every method runs in this process, the default) or
-    ``"ray"`` (with ``executor="ray"``: each learned method in a Ray actor asking for
-    ``inference_gpus`` GPUs; :mod:`bench.remote`). The run's identity does not depend on
-    it (where the actor's node installs the package, and so the shipped checkpoints, at
-    the driver's paths), so a run may be resumed with the other.
-    """
+def run_benchmark(*, log=None, **arguments) -> list[dict]:
+    """Run the benchmark (see the module doc) of :class:`RunPlan` ``(**arguments)``;
+    returns the summary rows (also written). ``log``: called with one-line notes
+    (resuming, already complete); default: stderr."""
     log = log or (lambda line: print(line, file=sys.stderr, flush=True))
     t_start = time.time()
-    plan = RunPlan(dataset=dataset, methods=methods, out=out, protocol=protocol,
-                   protocol_overrides=protocol_overrides, grasps_per_object=grasps_per_object,
-                   max_objects=max_objects, objects=objects, seed=seed, workers=workers,
-                   batch_objects=batch_objects, force=force, progress=progress, timing_objects=timing_objects,
-                   executor=executor, address=address, inference=inference, inference_gpus=inference_gpus)
+    plan = RunPlan(**arguments)
     with contextlib.ExitStack() as stack:
         run = _open_run(plan, stack, log)
         if run.folder.finished:

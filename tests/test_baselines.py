@@ -136,7 +136,7 @@ def test_resume_is_exact(fx, tmp_path):
 
 
 def test_ipdf_normalises_and_recovers_a_rotation():
-    from baselines.common import random_rotations
+    from dgtr.geometry.rotations import random_rotations
     from baselines.unidexgrasp import IPDF, SO3_VOLUME
     from dgtr.geometry.rotations import axis_angle_to_matrix
 

@@ -39,10 +39,11 @@ import math
 import torch
 from torch import nn
 
-from baselines.common import Baseline, TRANSLATION_RANGE, ObjectEncoder, mlp, random_rotations
+from baselines.common import Baseline, TRANSLATION_RANGE, ObjectEncoder, mlp
 from baselines.contactnet import ContactNetRecipe
 from baselines.recipe import BaselineRecipe
 from dgtr.learning.config import MethodConfig
+from dgtr.geometry.rotations import random_rotations
 from dgtr.grasp import GraspBatch
 from dgtr.hand.joints import clamp_joints, denormalize_joints, normalize_joints
 

@@ -25,15 +25,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dgtr.learning.config import read_toml
     from dgtr.learning.registry import get_recipe
     from dgtr.learning.trainer import Trainer
 
     recipe = get_recipe(args.method)
-    if args.config:
-        cfg = recipe.config_from_dict(read_toml(args.config), where=str(args.config))
-    else:
-        cfg = recipe.default_config()
+    cfg = recipe.config_from_toml(args.config) if args.config else recipe.default_config()
     cfg = cfg.override(args.overrides)
     args._resume_hint = f"checkpoints are kept in {args.out}; rerun the same command to resume"
     trainer = Trainer(recipe, cfg, args.out, progress=sys.stderr.isatty(),

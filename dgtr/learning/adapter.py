@@ -82,11 +82,6 @@ class LearnedMethod(GraspMethod):
         self.model, self.config = load_trained(self.recipe.named(self.name), self.checkpoint, device=self.device)
         self.checkpoint_sha256 = checkpoint_digest(self.checkpoint)  # once: describe() and any cache key
 
-    def describe(self) -> dict:
-        d = super().describe()
-        d.update(checkpoint=str(self.checkpoint), checkpoint_sha256=self.checkpoint_sha256)
-        return d
-
     @property
     def n_points(self) -> int:
         """Points of each cloud the network takes."""

@@ -5,7 +5,7 @@ model config reads them itself): ``[model]`` (how to build the network), ``[trai
 :class:`TrainerSettings` subclass: the data, the optimiser, the schedule) and ``[loss]``
 (the loss weights). :class:`MethodConfig` holds them for a :class:`~dgtr.learning.trainer.Recipe`::
 
-    cfg = MethodConfig.from_toml(recipe, "ddg.toml").override(["train.steps=10"])
+    cfg = recipe.config_from_toml("ddg.toml").override(["train.steps=10"])
     cfg.dump_toml(out / "config.toml")
 
 ``--set SECTION.KEY=VALUE`` (:func:`apply_overrides`) changes one value; an unknown
@@ -95,10 +95,6 @@ class MethodConfig:
                   loss=build_section(recipe.LossConfig, d.get("loss", {}), f"{where}: [loss]"), recipe=recipe)
         recipe.check_config(cfg, where)
         return cfg
-
-    @classmethod
-    def from_toml(cls, recipe, path: str | Path) -> "MethodConfig":
-        return cls.from_dict(recipe, read_toml(path), where=str(path))
 
     def override(self, items: Iterable[str]) -> "MethodConfig":
         """``["train.steps=10", "loss.kl=0.1"]`` -> a copy with those values."""

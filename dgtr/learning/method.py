@@ -37,7 +37,8 @@ import torch
 from dgtr.errors import DataError, UsageError
 from dgtr.grasp import GraspBatch
 
-__all__ = ["Observation", "GraspMethod", "MethodError", "MethodUsageError"]
+__all__ = ["Observation", "GraspMethod", "MethodError", "MethodUsageError", "ENTRY_POINT_GROUP",
+           "installed_methods", "name_of"]
 
 
 class MethodError(DataError):
@@ -80,15 +81,26 @@ class _RegisteredName:
 ENTRY_POINT_GROUP = "dgtr_bench.methods"
 
 
-def name_of(cls: type) -> str:
-    """The name of the first installed method entry point (sorted by name) that points at
-    ``cls``, else ``"method"`` (a class registered in-process has its name set)."""
+def installed_methods() -> dict[str, list[tuple[str, str]]]:
+    """name -> the distinct ``(module:Class, package)`` targets installed under it (more
+    than one: two packages collide on the name)."""
     import importlib.metadata as md
 
+    out: dict[str, list[tuple[str, str]]] = {}
+    for ep in md.entry_points(group=ENTRY_POINT_GROUP):
+        targets = out.setdefault(ep.name, [])
+        if all(ep.value != value for value, _ in targets):
+            targets.append((ep.value, ep.dist.name if ep.dist is not None else "?"))
+    return out
+
+
+def name_of(cls: type) -> str:
+    """The first installed method name (in sorted order) that points at ``cls``, else
+    ``"method"`` (a class registered in-process has its name set)."""
     target = f"{cls.__module__}:{cls.__qualname__}"
-    for ep in sorted(md.entry_points(group=ENTRY_POINT_GROUP), key=lambda ep: ep.name):
-        if ep.value == target:
-            return ep.name
+    for name, targets in sorted(installed_methods().items()):
+        if any(value == target for value, _ in targets):
+            return name
     return "method"
 
 
@@ -146,12 +158,14 @@ class GraspMethod(abc.ABC):
 
     def describe(self) -> dict[str, Any]:
         """JSON-ready description for ``manifest.json``: name, class, options, checkpoint
-        digest, parameter count."""
+        (a ``checkpoint`` attribute, else the option) and its digest (a
+        ``checkpoint_sha256`` attribute, else hashed here), parameter count."""
         from dgtr.learning.checkpoint import checkpoint_digest
 
-        ckpt = self.options.get("checkpoint")
+        ckpt = getattr(self, "checkpoint", None) or self.options.get("checkpoint")
+        digest = getattr(self, "checkpoint_sha256", None)  # a learned method hashes its checkpoint once, on load
         return dict(name=self.name, cls=f"{type(self).__module__}:{type(self).__qualname__}",
                     options={k: (str(v) if isinstance(v, Path) else v) for k, v in self.options.items()},
                     checkpoint=None if ckpt is None else str(ckpt),
-                    checkpoint_sha256=None if ckpt is None else checkpoint_digest(ckpt),
+                    checkpoint_sha256=digest if digest is not None or ckpt is None else checkpoint_digest(ckpt),
                     n_parameters=self.n_parameters())

@@ -9,7 +9,7 @@ from typing import Any, Mapping
 import torch
 
 from dgtr.errors import UsageError
-from dgtr.learning.config import MethodConfig
+from dgtr.learning.config import MethodConfig, read_toml
 
 __all__ = ["Stage", "Recipe"]
 
@@ -63,6 +63,9 @@ class Recipe:
 
     def config_from_dict(self, d: dict, *, where: str = "config") -> MethodConfig:
         return MethodConfig.from_dict(self, d, where=where)
+
+    def config_from_toml(self, path) -> MethodConfig:
+        return self.config_from_dict(read_toml(path), where=str(path))
 
     def check_config(self, config: MethodConfig, where: str) -> None:
         """Raise :class:`UsageError` for a config this method cannot train (default: none)."""

@@ -33,18 +33,16 @@ from __future__ import annotations
 import ast
 import difflib
 import importlib
-import importlib.metadata as md
 import inspect
 import re
 from pathlib import PurePath
 from typing import NamedTuple
 
-from dgtr.learning.method import ENTRY_POINT_GROUP, GraspMethod, MethodError, MethodUsageError, name_of
+from dgtr.learning.method import ENTRY_POINT_GROUP, GraspMethod, MethodError, MethodUsageError, installed_methods
 from dgtr.errors import BenchError
 
 __all__ = ["register", "register_lazy", "get_method_class", "build_method", "available_methods",
-           "parse_method_specs", "parse_value", "MethodSpec", "ENTRY_POINT_GROUP", "get_recipe", "trainable_methods",
-           "name_of"]
+           "parse_method_specs", "parse_value", "MethodSpec", "ENTRY_POINT_GROUP", "get_recipe", "trainable_methods"]
 
 FILE_PREFIX = "file:"  # file:PATH, predictions written elsewhere (the method registered as "file")
 FILE_METHOD = "file"
@@ -82,23 +80,9 @@ def register_lazy(name: str, target: str) -> None:
     _add(name, target)
 
 
-def _entry_points() -> dict[str, str]:
-    """name -> target of the installed methods (a name two packages give two targets:
-    both, joined by `` | ``; looking it up raises)."""
-    out: dict[str, str] = {}
-    for ep in md.entry_points(group=ENTRY_POINT_GROUP):
-        dist = ep.dist.name if ep.dist is not None else "?"
-        here = f"{ep.value} (package {dist})"
-        if ep.name in out and not out[ep.name].startswith(ep.value + " "):
-            out[ep.name] = f"{out[ep.name]} | {here}"
-        else:
-            out.setdefault(ep.name, here)
-    return {name: v if " | " in v else v.partition(" ")[0] for name, v in out.items()}
-
-
 def available_methods() -> list[str]:
     """Registered and installed method names (``file`` shown as ``file:PATH``)."""
-    return sorted({FILE_PREFIX + "PATH" if n == FILE_METHOD else n for n in set(_REGISTRY) | set(_entry_points())})
+    return sorted({FILE_PREFIX + "PATH" if n == FILE_METHOD else n for n in set(_REGISTRY) | set(installed_methods())})
 
 
 def _import(target: str, what: str) -> type[GraspMethod]:
@@ -129,10 +113,12 @@ def get_method_class(spec: str) -> type[GraspMethod]:
     if ":" in spec:
         return _import(spec, f"method {spec!r}")
     entry = _REGISTRY.get(spec)
-    installed = _entry_points().get(spec)
-    if installed is not None and " | " in installed:
-        raise MethodUsageError(f"method {spec!r}: installed entry points ({ENTRY_POINT_GROUP}) collide: "
-                               f"{installed}; rename one")
+    targets = installed_methods().get(spec, [])
+    if len(targets) > 1:
+        both = " | ".join(f"{value} (package {dist})" for value, dist in targets)
+        raise MethodUsageError(f"method {spec!r}: installed entry points ({ENTRY_POINT_GROUP}) collide: {both}; "
+                               "rename one")
+    installed = targets[0][0] if targets else None
     if installed is not None:
         if entry is not None and _target(entry) != installed:
             raise MethodUsageError(f"method {spec!r}: the entry point {installed!r} ({ENTRY_POINT_GROUP}) collides "

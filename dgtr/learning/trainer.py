@@ -268,7 +268,7 @@ class Trainer:
         cfg_path = self.out / "config.toml"
         if self.rank == 0:
             self.out.mkdir(parents=True, exist_ok=True)
-            if cfg_path.exists() and (self.recipe.config_from_dict(_read(cfg_path), where=str(cfg_path)).to_dict()
+            if cfg_path.exists() and (self.recipe.config_from_toml(cfg_path).to_dict()
                                       != self.cfg.to_dict()):
                 raise UsageError(f"{self.out}: holds a run with another configuration ({cfg_path}); "
                                  "use another --out")
@@ -334,12 +334,6 @@ class Trainer:
         if not (self.out / "model" / "weights.pt").is_file():
             self.save(final=True)
         return self.out / "model"
-
-
-def _read(path: Path) -> dict:
-    from dgtr.learning.config import read_toml
-
-    return read_toml(path)
 
 
 def optimiser_tensors(opt: torch.optim.Optimizer) -> dict[str, torch.Tensor]:
