@@ -42,9 +42,7 @@ SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "weights" / "dgtr_mini"
 
 def load_dgtr(path: str | Path, *, device: str | torch.device = "cpu"):
     """``(model, TrainConfig)`` from a checkpoint folder (training or shipped)."""
-    from dgtr.learning.registry import get_recipe
-
-    return load_trained(get_recipe("dgtr"), path, device=device)
+    return load_trained(DGTRMethod.recipe.named(DGTRMethod.name), path, device=device)
 
 
 class DGTRMethod(LearnedMethod):
