@@ -1,6 +1,6 @@
 """Each DGTR loss term at the start of training, beside its weight.
 
-A fresh network of the shipped configuration (dgtr/model/configs/mini_cpu.toml), the
+A fresh network of the shipped configuration (dgtr/model/configs/mini_full_cpu.toml), the
 first 32-item batch of mini:train, train mode, the SMPT criterion; the final decoder
 layer's unweighted terms. Run from the repository root:
 
@@ -16,7 +16,7 @@ from dgtr.model.config import TrainConfig
 
 
 def main() -> None:
-    cfg = TrainConfig.from_toml("dgtr/model/configs/mini_cpu.toml")
+    cfg = TrainConfig.from_toml("dgtr/model/configs/mini_full_cpu.toml").override(["train.dataset=mini:train"])
     recipe = get_recipe("dgtr")
     tr = Trainer(recipe, cfg, "/tmp/loss_terms_at_init", progress=False, log=lambda _: None)
     tr.model.train()
@@ -27,8 +27,8 @@ def main() -> None:
     weights = cfg.loss.for_stage("smpt")
     print(f"{'term':<20}{'value':>10}{'weight':>8}{'weighted':>10}")
     for name, w in weights.items():
-        v = float(terms[f"loss_{name}"])
-        print(f"{name:<20}{v:>10.4f}{w:>8g}{w * v:>10.4f}")
+        weighted = float(terms[f"loss_{name}"])  # the criterion returns weighted terms
+        print(f"{name:<20}{weighted / w:>10.4f}{w:>8g}{weighted:>10.4f}")
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ from dgtr.geometry.rotations import axis_angle_to_matrix, quaternion_to_matrix
 from dgtr.grasp import GraspBatch
 from dgtr.hand.joints import joint_limits
 from dgtr.hand.penetration import penetration_energy
-from dgtr.model.criterion import LOSS_NAMES, STAGE_WEIGHTS, SetCriterion
+from dgtr.model.criterion import CHAMFER_POINTS, LOSS_NAMES, PENETRATION_POINTS, STAGE_WEIGHTS, SetCriterion
 from dgtr.model.matcher import HungarianMatcher, rotation_distance
 
 DT = torch.float64
@@ -145,7 +145,7 @@ def test_chamfer_equals_the_full_distance_matrix_reference(hand64):
     g = hand64.surface_points(hand64.link_poses(GraspBatch(gt["translation"], gt["rotation"], gt["joints"],
                                                            torch.ones(len(b), dtype=DT))))
     d2 = torch.cdist(p, g) ** 2  # (M, S, S)
-    ref = (d2.amin(2).mean(1) + d2.amin(1).mean(1)).sum() / 5
+    ref = CHAMFER_POINTS * (d2.amin(2).mean(1) + d2.amin(1).mean(1)).sum() / 5  # the paper's sum over 1,024
     (ref_grad,) = torch.autograd.grad(ref, outputs["translation"])
     assert float(value.detach()) == pytest.approx(float(ref.detach()), rel=1e-9)
     assert torch.allclose(grad, ref_grad, rtol=1e-6, atol=1e-12)
@@ -214,7 +214,9 @@ def test_object_penetration_zero_far_positive_inside_with_gradient(hand64):
     outputs["translation"].grad = None
     value = crit.loss_object_penetration(outputs, near, indices, 1)["loss_object_penetration"]
     sd = hand64.signed_distance(T, pts[None])[0]
-    assert float(value.detach()) == pytest.approx(float(sd.clamp_min(0).square().sum()), rel=1e-9)  # squared depths
+    # squared depths, summed as over the paper's 4,096 points
+    scaled = PENETRATION_POINTS / len(pts) * sd.clamp_min(0).square().sum()
+    assert float(value.detach()) == pytest.approx(float(scaled), rel=1e-9)
     assert float(value.detach()) > 0
     value.backward()
     assert outputs["translation"].grad.abs().sum() > 0

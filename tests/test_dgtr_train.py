@@ -195,8 +195,13 @@ def test_torchrun_two_gloo_ranks_equal_one_process(fx, tmp_path):
     _, one = load_checkpoint(tmp_path / "one" / "model", method="dgtr")
     _, two = load_checkpoint(tmp_path / "two" / "model", method="dgtr")
     assert one.keys() == two.keys()
-    close = [float(((one[k] - two[k]).abs() < 1e-5).float().mean()) for k in one if one[k].is_floating_point()]
-    assert sum(close) / len(close) > 0.95
+    # (the chamfer term, summed as over 1,024 points, gives several parameters float-noise
+    # gradients that Adam turns into lr-sized steps: most entries agree, none moves further)
+    floats = [k for k in one if one[k].is_floating_point()]
+    close = [float(((one[k] - two[k]).abs() < 1e-5).float().mean()) for k in floats]
+    assert sum(close) / len(close) > 0.85, [(k, c) for k, c in zip(floats, close) if c < 1]
+    bound = 10 * cfg.train.lr * cfg.train.total_steps
+    assert max(float((one[k] - two[k]).abs().max()) for k in floats) < bound
 
 
 @pytest.fixture(scope="module")
@@ -312,3 +317,52 @@ def test_drop_last_keeps_every_batch_full(fx, tmp_path):
     assert all(len(tr.batch_of(s)) == 3 for s in range(3 * tr.steps_per_epoch()))
     short = Trainer(tiny(fx, "train.batch_size=3"), tmp_path / "short", progress=False, log=lambda s: None)
     assert len(short.batch_of(short.steps_per_epoch() - 1)) == n % 3  # the default keeps a short last batch
+
+
+def test_the_matching_is_recorded_under_the_training_steps_statistics(fx, tmp_path):
+    """Train-mode BatchNorm on full batches, dropout off, running statistics untouched: the
+    recorded assignment is the matcher's on exactly that forward pass (eval mode, with
+    running statistics far from the batch's, would give another)."""
+    cfg = tiny(fx, "model.pos_norm=\"batch\"", "train.drop_last=true")
+    tr = Trainer(cfg, tmp_path / "run", progress=False, log=lambda s: None)
+    tr.train_step()
+    with torch.no_grad():
+        for name, buf in tr.model.named_buffers():
+            if name.endswith("running_mean"):
+                buf.add_(10.0)  # eval mode would now see nonsense
+    before = {k: v.clone() for k, v in tr.model.named_buffers()}
+    tr.recipe.record_matching(tr)
+    assert all(torch.equal(before[k], v) for k, v in tr.model.named_buffers())
+    assert tr.model.training
+    items = tr.train_items[:cfg.train.batch_size]
+    tr.model.train()
+    for m in tr.model.modules():
+        if isinstance(m, (torch.nn.Dropout, torch.nn.MultiheadAttention)):
+            m.eval()
+    with torch.no_grad():
+        outputs, targets = tr.recipe.forward(tr, items, step=None)
+        final = {k: v for k, v in outputs.items() if k != "aux_outputs"}
+        want = tr.criteria["dmt"].matcher(final, targets)
+    for i, (p, q) in zip(items, want):
+        assert torch.equal(tr.matching[i][0], p.cpu()) and torch.equal(tr.matching[i][1], q.cpu())
+
+
+def test_cached_grouping_gives_the_uncached_forward(fx, tmp_path):
+    tr = Trainer(tiny(fx), tmp_path / "run", progress=False, log=lambda s: None)
+    tr.model.eval()
+    items = tr.train_items[:2]
+    with torch.no_grad():
+        cached, targets = tr.recipe.forward(tr, items, step=None)
+        plain = tr.model(torch.stack([t["points"] for t in targets]))
+    assert set(tr.grouping) == set(items)
+    assert torch.equal(cached["translation"], plain["translation"])
+    assert torch.equal(cached["joints"], plain["joints"])
+
+
+def test_a_run_resumes_with_more_threads_but_not_with_other_maths(fx, tmp_path):
+    cfg = tiny(fx, "train.dmt_steps=2", "train.smw_steps=0", "train.smpt_steps=0", "train.threads=1")
+    Trainer(cfg, tmp_path / "run", progress=False, log=lambda s: None).run()
+    again = Trainer(cfg.override(["train.threads=2"]), tmp_path / "run", progress=False, log=lambda s: None)
+    assert again.resume_if_possible() and again.step == 2
+    with pytest.raises(UsageError, match="another configuration"):
+        Trainer(cfg.override(["train.lr=0.1"]), tmp_path / "run", progress=False, log=lambda s: None).run()

@@ -8,6 +8,8 @@ predicts all grasps of one object at once)::
     item["points"]       # (P, 3) float32, FPS of the object's surface at its scale (P = 4,096)
     item["normals"]      # (P, 3) outward normals
     item["translation"]  # (G, 3);  item["rotation"] (G, 3, 3) R_obj_palm;  item["joints"] (G, 22)
+                         # joints clamped into the hand's limits: the grasp the judge held, and
+                         # one the joint head (a sigmoid over those limits) can reach
     item["code"], item["scale"]
 
 Points are farthest-point samples (seeded: the same ``seed`` gives the same points)
@@ -21,6 +23,7 @@ import torch
 
 from dgtr.data.dexgraspnet import DexGraspNetDataset
 from dgtr.grasp import group_by_scale
+from dgtr.hand.joints import clamp_joints
 
 __all__ = ["GraspSetDataset", "collate_grasp_sets"]
 
@@ -69,7 +72,7 @@ class GraspSetDataset(torch.utils.data.Dataset):
         g = self._grasps[code][torch.as_tensor(idx)]
         return dict(code=code, scale=float(scale), points=(pts * scale).to(self.dtype),
                     normals=normals.to(self.dtype), translation=g.translation.to(self.dtype),
-                    rotation=g.rotation.to(self.dtype), joints=g.joints.to(self.dtype))
+                    rotation=g.rotation.to(self.dtype), joints=clamp_joints(g.joints).to(self.dtype))
 
 
 def collate_grasp_sets(items: list[dict]) -> dict:

@@ -39,9 +39,10 @@ class TrainerSettings:
     min_lr_ratio`` over the run. ``grad_clip``: the gradients' largest norm (0: none).
     A checkpoint every ``checkpoint_every`` steps; the validation loss at the first log
     row ``eval_every`` steps past the last. ``threads``: torch's intra-op threads (0:
-    torch's default). ``drop_last``: every batch has ``batch_size`` items (an epoch's
-    last partial batch is dropped; its items come first in another epoch's permutation,
-    or not), instead of a short last batch.
+    torch's default). ``threads`` and ``checkpoint_every`` may change when a run resumes;
+    every other key must not (:data:`dgtr.learning.trainer.RUNTIME_KEYS`). ``drop_last``:
+    every batch has ``batch_size`` items (an epoch's last partial batch is dropped; its
+    items come first in another epoch's permutation, or not), instead of a short last batch.
     """
 
     dataset: str = "mini:train"

@@ -245,7 +245,7 @@ class Trainer:
 
     def load(self, path: str | Path) -> None:
         config, state = load_checkpoint(path, method=self.recipe.name)
-        if self.recipe.config_from_dict(config).to_dict() != self.cfg.to_dict():  # new fields: their defaults
+        if _same_maths(self.recipe.config_from_dict(config)) != _same_maths(self.cfg):  # new fields: their defaults
             raise UsageError(f"{path}: a checkpoint of another configuration; use a new --out or the same config")
         meta = json.loads((Path(path) / "config.json").read_text())["meta"]
         self.model.load_state_dict({k[6:]: v for k, v in state.items() if k.startswith("model.")})
@@ -268,8 +268,8 @@ class Trainer:
         cfg_path = self.out / "config.toml"
         if self.rank == 0:
             self.out.mkdir(parents=True, exist_ok=True)
-            if cfg_path.exists() and (self.recipe.config_from_toml(cfg_path).to_dict()
-                                      != self.cfg.to_dict()):
+            if cfg_path.exists() and (_same_maths(self.recipe.config_from_toml(cfg_path))
+                                      != _same_maths(self.cfg)):
                 raise UsageError(f"{self.out}: holds a run with another configuration ({cfg_path}); "
                                  "use another --out")
             self.cfg.dump_toml(cfg_path)
@@ -334,6 +334,17 @@ class Trainer:
         if not (self.out / "model" / "weights.pt").is_file():
             self.save(final=True)
         return self.out / "model"
+
+
+#: ``[train]`` keys a run may resume with changed: where and how fast it runs, not what it computes
+RUNTIME_KEYS = ("threads", "checkpoint_every")
+
+
+def _same_maths(config: MethodConfig) -> dict:
+    """``config.to_dict()`` without :data:`RUNTIME_KEYS` (what must match to resume a run)."""
+    d = config.to_dict()
+    d["train"] = {k: v for k, v in d["train"].items() if k not in RUNTIME_KEYS}
+    return d
 
 
 def optimiser_tensors(opt: torch.optim.Optimizer) -> dict[str, torch.Tensor]:

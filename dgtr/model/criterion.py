@@ -19,12 +19,19 @@ Losses (``M`` matched pairs, concatenated over the batch; one hand-model call ea
   quaternions from the rotation matrices.
 - ``chamfer``: symmetric chamfer distance between the predicted and the ground-truth
   hand's ``n_surface_points`` surface points (:meth:`HandModel.surface_points`):
-  ``mean_i min_j |p_i - g_j|^2 + mean_j min_i |p_i - g_j|^2``, square metres.
+  ``C (mean_i min_j |p_i - g_j|^2 + mean_j min_i |p_i - g_j|^2)``, square metres, with
+  ``C = chamfer_points`` (:data:`CHAMFER_POINTS`, 1,024): the paper code's sum over 1,024
+  points per direction, whatever number of points is sampled (a plain mean would weigh
+  this term 1/1,000 of the paper's: at initialisation 0.008 against the joints' 55).
 - ``self_penetration``: :meth:`HandModel.self_penetration_energy`, metres.
 - ``object_penetration``: ``sum_p relu(sd_hand(p)) ** penetration_exponent`` over the
   item's object points ``targets[b]["points"]`` (object frame, at scale), via the
   project's one kernel :func:`dgtr.hand.penetration.penetration_energy`; the default
-  exponent 2 is the squared depth (square metres), summed over points.
+  exponent 2 is the squared depth (square metres), summed over points and scaled to
+  ``penetration_points`` (:data:`PENETRATION_POINTS`, 4,096, the paper's cloud) by
+  ``penetration_points / P``: a 1,024-point cloud weighs as the paper's 4,096.
+  What each term contributes at the start of training (the paper's weights, the mini
+  configuration): ``results/README.md``, "Loss terms at initialisation".
 - ``distance`` (SMPT's hand-object distance): each of the hand's 140 contact
   candidates (:meth:`HandModel.contact_candidates`) whose nearest object point is
   closer than ``contact_threshold`` (default 2 cm) is pulled to it: the mean over *all*
@@ -57,11 +64,17 @@ from dgtr.hand.penetration import penetration_energy
 from dgtr.model.config import LossWeights
 from dgtr.model.matcher import TRANSLATION_RANGE, check_outputs, normalize_translation, rotation_distance
 
-__all__ = ["SetCriterion", "LOSS_NAMES", "STAGE_WEIGHTS", "CONTACT_THRESHOLD"]
+__all__ = ["SetCriterion", "LOSS_NAMES", "STAGE_WEIGHTS", "CONTACT_THRESHOLD", "CHAMFER_POINTS", "PENETRATION_POINTS"]
 
 LOSS_NAMES = ("translation", "joints", "rotation", "chamfer", "self_penetration", "object_penetration", "distance")
 #: metres: contact candidates nearer the object than this are pulled onto it
 CONTACT_THRESHOLD = 0.02
+#: the chamfer loss is the paper code's: a sum over 1,024 hand points per direction (from
+#: fewer points: their mean times 1,024)
+CHAMFER_POINTS = 1024
+#: the object-penetration loss is a sum over 4,096 object points (the paper's cloud; from
+#: a smaller cloud: its sum times 4,096 / P)
+PENETRATION_POINTS = 4096
 #: DSMT's three stages: dynamic matching (DMT), static matching warm-up (SMW), static
 #: matching with the penetration and distance losses (SMPT); the paper's weights, from
 #: the one place they are defined (:class:`~dgtr.model.config.LossWeights`)
@@ -93,9 +106,10 @@ def _nearest(x: torch.Tensor, y: torch.Tensor, *, both: bool = False):
         x, y = x.detach() - centre, y.detach() - centre
         x2, y2 = x.square().sum(-1), y.square().sum(-1)  # (M, A), (M, C)
         for s in _chunks(len(x), x.shape[1] * y.shape[1]):
-            xy.append(torch.baddbmm(y2[s, None, :], x[s], y[s].transpose(1, 2), alpha=-2).argmin(2))  # (m, A)
-            if both:
-                yx.append(torch.baddbmm(x2[s, None, :], y[s], x[s].transpose(1, 2), alpha=-2).argmin(2))  # (m, C)
+            d = torch.baddbmm(y2[s, None, :], x[s], y[s].transpose(1, 2), alpha=-2)  # (m, A, C) = |y|^2 - 2 x.y
+            xy.append(d.argmin(2))  # (m, A)
+            if both:  # the same matrix: + |x|^2 makes it the full squared distance
+                yx.append(d.add_(x2[s, :, None]).argmin(1))  # (m, C)
     return (torch.cat(xy), torch.cat(yx)) if both else torch.cat(xy)
 
 
@@ -163,7 +177,8 @@ class SetCriterion(nn.Module):
 
     def __init__(self, matcher, hand, weights: dict[str, float], *, translation_range: float = TRANSLATION_RANGE,
                  contact_threshold: float = CONTACT_THRESHOLD, penetration_exponent: float = 2.0,
-                 smooth_l1_beta: float = 1.0):
+                 smooth_l1_beta: float = 1.0, chamfer_points: int = CHAMFER_POINTS,
+                 penetration_points: int = PENETRATION_POINTS):
         super().__init__()
         self.losses = {name: getattr(self, f"loss_{name}") for name in LOSS_NAMES}
         unknown = sorted(set(weights) - set(self.losses))
@@ -187,6 +202,10 @@ class SetCriterion(nn.Module):
         self.weights = {n: float(weights[n]) for n in LOSS_NAMES}
         self.translation_range, self.contact_threshold = translation_range, contact_threshold
         self.penetration_exponent, self.smooth_l1_beta = penetration_exponent, smooth_l1_beta
+        if not (int(chamfer_points) >= 1 and int(penetration_points) >= 1):
+            raise ValueError(f"chamfer_points {chamfer_points} and penetration_points {penetration_points}: "
+                             "expected positive integers")
+        self.chamfer_points, self.penetration_points = int(chamfer_points), int(penetration_points)
         self._memo: dict | None = None
 
     # ------------------------------------------------------------------ matched pairs
@@ -224,6 +243,7 @@ class SetCriterion(nn.Module):
         p, g = self.hand.surface_points(m.T_obj_link), m.surface_gt  # (M, S, 3) each
         p_to_g, g_to_p = _nearest(p, g, both=True)  # (M, S) each
         d = (p - _take(g, p_to_g)).square().sum(-1).mean(-1) + (g - _take(p, g_to_p)).square().sum(-1).mean(-1)
+        d = d * self.chamfer_points  # the sum over chamfer_points points per direction
         return {"loss_chamfer": d.sum().to(m.zero.dtype) / n_matched}
 
     def loss_self_penetration(self, outputs, targets, indices, n_matched):
@@ -241,6 +261,7 @@ class SetCriterion(nn.Module):
         per_pair = pts.shape[1] * len(self.hand.geom_kind) * 3  # the SDF pass's (G, P, 3) block
         e = torch.cat([penetration_energy(self.hand, T[s], pts[s], exponent=self.penetration_exponent)
                        for s in _chunks(m.n, per_pair)])  # (M,)
+        e = e * (self.penetration_points / pts.shape[1])  # as a sum over penetration_points points
         return {"loss_object_penetration": e.sum().to(m.zero.dtype) / n_matched}
 
     def loss_distance(self, outputs, targets, indices, n_matched):

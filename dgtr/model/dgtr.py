@@ -35,10 +35,15 @@ from dgtr.learning.blocks import mlp
 from dgtr.learning.pointnet2 import GroupingIndices, PointNet2Encoder
 from dgtr.model.transformer import TransformerDecoder
 
-__all__ = ["DGTRConfig", "DGTR", "build_dgtr", "ROTATION_DIMS"]
+__all__ = ["DGTRConfig", "DGTR", "PositionEmbedding", "build_dgtr", "ROTATION_DIMS", "POS_NORMS"]
 
 #: rotation representation -> the rotation head's output width
 ROTATION_DIMS = {"quat": 4, "6d": 6}
+#: the position MLP's normalisation: none (``Linear -> ReLU``), or ``Linear -> BatchNorm -> ReLU``
+#: per hidden layer (the official model's): it rescales the encoder points' xyz (|xyz| <= 0.11 m)
+#: to unit spread per channel, so the memory's positional embedding varies across the
+#: points as much as its features do
+POS_NORMS = ("none", "batch")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -55,6 +60,7 @@ class DGTRConfig:
     sa_mlps: tuple[tuple[int, ...], ...] = ((64, 64, 128), (128, 128, 256), (256, 256, 512))
     sa_batch_norm: bool = True
     pos_hidden: tuple[int, ...] = (64, 128, 256)  # position MLP 3 -> 64 -> 128 -> 256 -> d_model
+    pos_norm: str = "none"  # "batch": BatchNorm after every hidden Linear of the position MLP
     d_model: int = 256
     n_heads: int = 4
     ffn: int = 256
@@ -69,6 +75,8 @@ class DGTRConfig:
         for name in ("sa_centroids", "sa_k", "pos_hidden"):
             object.__setattr__(self, name, tuple(int(v) for v in getattr(self, name)))
         object.__setattr__(self, "sa_mlps", tuple(tuple(int(v) for v in m) for m in self.sa_mlps))
+        if self.pos_norm not in POS_NORMS:
+            raise UsageError(f"DGTRConfig.pos_norm: {self.pos_norm!r}, expected one of {list(POS_NORMS)}")
         if self.rotation not in ROTATION_DIMS:
             raise UsageError(f"DGTRConfig.rotation: {self.rotation!r}, expected one of {sorted(ROTATION_DIMS)}")
         if not len(self.sa_centroids) == len(self.sa_k) == len(self.sa_mlps) >= 1:
@@ -118,12 +126,16 @@ class DGTR(nn.Module):
     """
 
     def __init__(self, encoder: PointNet2Encoder, decoder: TransformerDecoder, *, pos_hidden: tuple[int, ...],
-                 n_queries: int, d_model: int, head_hidden: int, translation_range: float, rotation: str):
+                 n_queries: int, d_model: int, head_hidden: int, translation_range: float, rotation: str,
+                 pos_norm: str = "none"):
         super().__init__()
         if rotation not in ROTATION_DIMS:
             raise UsageError(f"rotation: {rotation!r}, expected one of {sorted(ROTATION_DIMS)}")
         self.encoder, self.decoder = encoder, decoder
-        self.position_embedding = mlp([3, *pos_hidden, d_model])
+        if pos_norm not in POS_NORMS:
+            raise UsageError(f"pos_norm: {pos_norm!r}, expected one of {list(POS_NORMS)}")
+        self.position_embedding = (mlp([3, *pos_hidden, d_model]) if pos_norm == "none"
+                                   else PositionEmbedding([3, *pos_hidden, d_model]))
         self.query_embedding = nn.Parameter(torch.empty(n_queries, d_model))
         nn.init.normal_(self.query_embedding)  # nn.Embedding's initialisation, DETR's query_embed
         self.translation_head = mlp([d_model, head_hidden, head_hidden, 3])
@@ -228,6 +240,23 @@ class DGTR(nn.Module):
                            out["joints"][b].to(points.dtype), s[b].expand(N).clone()) for b in range(B)]
 
 
+class PositionEmbedding(nn.Module):
+    """``Linear -> BatchNorm -> ReLU`` per hidden layer, then a ``Linear``: ``xyz (B, M, 3)
+    -> (B, M, D)``, BatchNorm over the ``B * M`` memory points (``pos_norm = "batch"``)."""
+
+    def __init__(self, widths: list[int]):
+        super().__init__()
+        self.linears = nn.ModuleList(nn.Linear(a, b, bias=i == len(widths) - 2)
+                                     for i, (a, b) in enumerate(zip(widths[:-1], widths[1:])))
+        self.norms = nn.ModuleList(nn.BatchNorm1d(b) for b in widths[1:-1])
+
+    def forward(self, xyz: torch.Tensor) -> torch.Tensor:
+        h = xyz.reshape(-1, xyz.shape[-1])
+        for linear, norm in zip(self.linears[:-1], self.norms):
+            h = torch.relu(norm(linear(h)))
+        return self.linears[-1](h).reshape(*xyz.shape[:-1], -1)
+
+
 def build_dgtr(config: DGTRConfig) -> DGTR:
     """The model of ``config`` (initialised from torch's global RNG: seed it for a repeatable init)."""
     c = config
@@ -236,4 +265,5 @@ def build_dgtr(config: DGTRConfig) -> DGTR:
     decoder = TransformerDecoder(n_layers=c.n_layers, d_model=c.d_model, n_heads=c.n_heads, ffn=c.ffn,
                                  dropout=c.dropout)
     return DGTR(encoder, decoder, pos_hidden=c.pos_hidden, n_queries=c.n_queries, d_model=c.d_model,
-                head_hidden=c.head_hidden, translation_range=c.translation_range, rotation=c.rotation)
+                head_hidden=c.head_hidden, translation_range=c.translation_range, rotation=c.rotation,
+                pos_norm=c.pos_norm)

@@ -6,7 +6,8 @@ Three stages (:class:`~dgtr.model.config.TrainSettings`), one optimiser and one 
    step; no object-penetration or distance loss.
 2. Before the first static step the matching of every training item is **recorded**: the
    model's final-layer assignment (query -> ground-truth grasp) on each item,
-   un-augmented, in eval mode.
+   un-augmented, under the training steps' statistics (train-mode BatchNorm in full
+   batches, dropout off: :meth:`DSMT.record_matching`).
 3. **SMW** (``smw_steps``): static matching -- the recorded assignment, no penetration.
 4. **SMPT** (``smpt_steps``): static matching with the object-penetration and the
    hand-object distance losses.
@@ -22,6 +23,7 @@ from __future__ import annotations
 import torch
 
 from dgtr.geometry.rotations import random_rotations
+from dgtr.learning.pointnet2 import GroupingIndices
 from dgtr.learning.recipe import Recipe, Stage
 from dgtr.model.config import DGTRSections
 
@@ -100,7 +102,18 @@ class DSMT(DGTRSections, Recipe):
             targets = rotate_batch(targets, random_rotations(len(targets), g).to(trainer.device))
         targets = targets[share]
         points = torch.stack([t["points"] for t in targets])
-        return trainer.model(points), targets
+        indices = GroupingIndices.cat([self.grouping(trainer, i) for i in items[share]]).to(trainer.device)
+        return trainer.model(points, indices), targets
+
+    @staticmethod
+    def grouping(trainer, item: int) -> GroupingIndices:
+        """The encoder's FPS/kNN indices of training item ``item``'s cloud, computed once
+        (they depend on pairwise distances only: valid for the cloud rotated)."""
+        cache = trainer.__dict__.setdefault("grouping", {})
+        if item not in cache:
+            points = trainer.data[item]["points"].to(trainer.device)[None]
+            cache[item] = trainer.model.grouping_indices(points).to("cpu")
+        return cache[item]
 
     def losses(self, trainer, items, *, stage, step, generator, share):
         outputs, targets = self.forward(trainer, items, step=step, share=share)
@@ -114,16 +127,33 @@ class DSMT(DGTRSections, Recipe):
 
     @torch.no_grad()
     def record_matching(self, trainer) -> None:
-        """The final layer's assignment on every training item (no augmentation, eval mode)."""
-        trainer.model.eval()
+        """The final layer's assignment on every training item, un-augmented, under the
+        statistics the training steps use: train mode (BatchNorm on the batch's
+        statistics, which are then put back as they were) with dropout off, in batches of
+        ``batch_size`` (the last one filled up with items from the start, whose second
+        matching is discarded)."""
+        model = trainer.model
         crit = trainer.criteria["dmt"]
         bs = trainer.cfg.train.batch_size
-        for k in range(0, len(trainer.train_items), bs):
-            items = trainer.train_items[k:k + bs]
-            outputs, targets = self.forward(trainer, items, step=None)
-            final = {key: v for key, v in outputs.items() if key != "aux_outputs"}
-            for i, (p, q) in zip(items, crit.matcher(final, targets)):
-                trainer.matching[i] = (p.cpu(), q.cpu())
+        buffers = {k: v.clone() for k, v in model.named_buffers()}
+        model.train()
+        for m in model.modules():
+            if isinstance(m, (torch.nn.Dropout, torch.nn.MultiheadAttention)):
+                m.eval()  # dropout off (MultiheadAttention's attention dropout follows its own flag)
+        try:
+            order = list(trainer.train_items)
+            for k in range(0, len(order), bs):
+                items = order[k:k + bs]
+                filled = items + order[:max(0, min(bs, len(order)) - len(items))]
+                outputs, targets = self.forward(trainer, filled, step=None)
+                final = {key: v for key, v in outputs.items() if key != "aux_outputs"}
+                for i, (p, q) in zip(items, crit.matcher(final, targets)):
+                    trainer.matching[i] = (p.cpu(), q.cpu())
+        finally:
+            with torch.no_grad():
+                for k, v in model.named_buffers():
+                    v.copy_(buffers[k])
+            model.train()
         trainer.log(f"recorded the matching of {len(trainer.matching)} training items at step {trainer.step}")
 
     def state_tensors(self, trainer) -> dict[str, torch.Tensor]:
