@@ -153,3 +153,25 @@ def test_hand_in_object_energy_exact_on_overlapping_pieces(hand64):
     (ga,) = torch.autograd.grad(e.sum(), x, retain_graph=True)
     (gb,) = torch.autograd.grad(dense.sum(), x)
     assert torch.allclose(ga, gb)
+
+
+def test_synthesized_joints_are_inside_the_limits(hand64, box):
+    """What synthesis emits is a pose the MJCF hand can take: joints clamped into the
+    limits, energy terms at that pose (the steps themselves may leave the limits)."""
+    import dataclasses
+
+    from dgtr.hand.joints import joint_limits
+
+    cfg = SynthesisConfig(n_steps=2, n_object_points=128)
+    gen = torch.Generator().manual_seed(0)
+    init = initialize_grasps(box, 4, 0.1, config=cfg, generator=gen)
+    lo, hi = joint_limits(dtype=torch.float64)
+    outside = init.joints.clone()
+    outside[:2] = hi + 0.3  # two hands start beyond every upper limit
+    outside[2:] = lo - 0.3
+    init = dataclasses.replace(init, joints=outside)
+    out, terms, _ = synthesize(hand64, box, init, config=cfg, generator=gen)
+    assert out.joint_violation().max().item() == 0.0
+    assert out.validate() is out
+    assert (terms["E_joints"] == 0).all()
+    assert (out.joints == hi).any() and (out.joints == lo).any()  # clamped, not moved inside

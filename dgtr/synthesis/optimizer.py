@@ -17,6 +17,10 @@ first half of DexGraspNet's schedule, compressed 5x. With DexGraspNet's interval
 over 600 steps the final step would still be 0.54 x 0.005. Yield and throughput
 against the step count: ``bench perf steps`` (``dgtr/synthesis/README.md``).
 
+The hands come out with their joints clamped into the MJCF limits
+(:func:`~dgtr.hand.joints.clamp_joints`) and their energy terms taken there: the steps
+may leave the limits (``E_joints`` penalises, it does not forbid), the hand cannot.
+
 Initialisation: points are drawn on the object's convex hull inflated by
 ``init_margin``; the palm faces the hull's inward normal there, its grasp centre
 (:data:`GRASP_CENTRE_PALM`, read off DexGraspNet's validated grasps: the object centre
@@ -113,6 +117,10 @@ def synthesize(hand, obj, init: GraspBatch, *, config: SynthesisConfig, generato
                object_points: torch.Tensor | None = None, callback=None) -> tuple[GraspBatch, dict, np.ndarray]:
     """Optimise ``init`` hands; returns ``(grasps, final energy terms, energy curve (n_steps+1, B))``.
 
+    The returned grasps' joints are clamped into :func:`~dgtr.hand.joints.joint_limits`
+    (the last step's may lie outside; ``curve`` is the optimisation's, unclamped) and
+    the terms are evaluated at those grasps.
+
     ``callback(step, energy (B,))`` is called every step (progress bars, checkpoints).
     Runs where ``hand`` lives (CPU or CUDA); random draws come from the CPU ``generator``
     and are moved there, so a seed gives the same draws on either device.
@@ -153,4 +161,10 @@ def synthesize(hand, obj, init: GraspBatch, *, config: SynthesisConfig, generato
         curve.append(terms["total"].cpu().numpy().copy())
         if callback is not None:
             callback(k, terms["total"])
-    return HandPose(x, scale).grasps(), terms, np.stack(curve)
+    # the optimiser's joints may leave the limits (E_joints only penalises that): the hands
+    # are emitted clamped into them, with every term at that pose, so the grasp judged
+    # and stored is a pose the MJCF hand can take
+    final = HandPose(torch.cat([x[:, :9], clamp_joints(x[:, 9:])], dim=1), scale)
+    with torch.no_grad():
+        terms = grasp_energy(hand, obj, final.grasps(), contact, object_points, weights=weights)
+    return final.grasps(), terms, np.stack(curve)
