@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # How many of a dataset's own grasps change outcome when their joints are clamped into
-# the hand's limits first (the judge simulates with MuJoCo's limits; the gate and Pen see
-# the stored pose): `gt` on the split, then the same grasps clamped (dgtr.hand.joints.
-# clamp_joints) and scored as file: predictions, compared grasp by grasp. Usage:
+# the hand's limits first (the dexgraspnet protocol judges the pose as given, with
+# unlimited joints, joint_limits = "none"): `gt` on the split, then the same grasps
+# clamped (dgtr.hand.joints.clamp_joints) and scored as file: predictions, compared
+# grasp by grasp. The bundled mini benchmark is clamped since issue 23
+# (scripts/clamp_bundled_grasps.py), so on it this finds nothing to clamp. Usage:
 #
 #   bash scripts/rejudge_clamped.sh [DATASET] [OUT]     (defaults: mini:test, a temporary folder)
 set -euo pipefail

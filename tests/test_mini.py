@@ -46,6 +46,19 @@ def test_records_match_manifest_and_passed_the_judge(manifest):
         assert {round(float(r["scale"]), 6) for r in recs} == {o["scale"]}
 
 
+def test_shipped_grasps_are_inside_the_joint_limits(manifest, capsys):
+    """Issue 23: every stored grasp (test, train and the bigger split) is a pose the MJCF
+    hand can take, so ``bench inspect`` finds no joint problem in the bundled data."""
+    from dgtr.data.mini import FULL_ROOT
+
+    for root in (MINI_ROOT, FULL_ROOT):
+        ds = DexGraspNetDataset(root)
+        for code in ds.codes:
+            assert ds.grasps(code, dtype=torch.float64).joint_violation().max().item() == 0.0, code
+    assert main(["inspect", "mini", "--split", "test"]) == 0
+    assert "outside the MJCF limits" not in capsys.readouterr().out
+
+
 def test_size_budget(manifest):
     total = sum(p.stat().st_size for p in MINI_ROOT.rglob("*") if p.is_file())
     assert total <= 15 * 2 ** 20
@@ -107,12 +120,18 @@ def test_gate_and_pen_agree_on_every_shipped_test_grasp(hand64):
         assert (passed == (pen < NON_PENETRATION_CM)).all(), (code, pen[passed != (pen < NON_PENETRATION_CM)])
         np.testing.assert_allclose(np.maximum(prep.penetration_m, 0) * 100, pen, rtol=0, atol=1e-12)
         n, gated = n + len(g), gated + int((~passed).sum())
-    assert n == 941 and 0 < gated < 20  # a few shipped grasps are deeper than 5 mm on this point set
+    # a few shipped grasps are deeper than 5 mm on this point set: 10 as built, 24 since
+    # their joints were clamped into the limits (issue 23)
+    assert n == 941 and 0 < gated < 30
 
 
-#: sha256 over the test split's 20 grasp files and meshes (code, NUL, bytes; codes sorted),
-#: as built at 5f6eeca: every table in results/ is compared on exactly these files
-TEST_SPLIT_SHA256 = "eeebab4c253885d47d4f30cc27d4ddccc7961645bda90755b902dfea7846cae9"
+#: sha256 over the test split's 20 grasp files and meshes (code, NUL, bytes; codes sorted).
+#: Changed in issue 23: the stored joints clamped into the MJCF limits the hand has
+#: (``python scripts/clamp_bundled_grasps.py``: 225 of the 941 grasps moved, every
+#: object, count, order and other value kept; re-judged in results/README.md). Built at
+#: 5f6eeca, it was eeebab4c253885d47d4f30cc27d4ddccc7961645bda90755b902dfea7846cae9,
+#: the files of every table in results/ made before that change.
+TEST_SPLIT_SHA256 = "72084496e698be996dbf204ad79e2945aaa52eadc26fc9dac4808bdad9777977"
 
 
 def test_test_split_is_bit_for_bit_unchanged(manifest):

@@ -24,6 +24,12 @@ Rebuild (needs ``pip install -e .[real-meshes]`` for the household meshes)::
 writes ``dgtr/data/mini/`` (DexGraspNet layout + ``manifest.json`` +
 ``synthesis.csv.gz``, see :mod:`dgtr.synthesis.build`); synthesis is resumable in
 ``--work`` (default ``runs/mini-work``).
+
+The bundled grasps were synthesised before synthesis clamped its hands into the joint
+limits; ``python scripts/clamp_bundled_grasps.py`` clamped their stored joints after the
+build (issue 23; the manifests' ``joints_clamped``), keeping every object and grasp. Their
+``held``, ``penetration_m`` and ``energy`` are the build's, of the unclamped pose; the
+clamped grasps re-judged: ``results/README.md``.
 """
 from __future__ import annotations
 
