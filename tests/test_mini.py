@@ -99,7 +99,8 @@ def test_torch_dataset_on_mini(manifest):
 
 def test_gate_and_pen_agree_on_every_shipped_test_grasp(hand64):
     """One kernel, one point set: the hold test's start-penetration gate passes a grasp
-    exactly when its Pen (computed standalone) is under 5 mm."""
+    exactly when its Pen (computed standalone) is under 5 mm and the hand's own points
+    are no deeper than that inside the object (the gate's other side)."""
     import dataclasses
 
     from sim_eval.metrics.penetration import NON_PENETRATION_CM, penetration_cm
@@ -117,11 +118,12 @@ def test_gate_and_pen_agree_on_every_shipped_test_grasp(hand64):
         prep = prepare_grasps(obj, g, protocol=proto, hands=hands)
         pen = penetration_cm(hand64, obj, g)
         passed = prep.reason != "penetration"
-        assert (passed == (pen < NON_PENETRATION_CM)).all(), (code, pen[passed != (pen < NON_PENETRATION_CM)])
+        expected = (pen < NON_PENETRATION_CM) & (prep.hand_depth_m <= proto.penetration_gate)
+        assert (passed == expected).all(), (code, pen[passed != expected])
         np.testing.assert_allclose(np.maximum(prep.penetration_m, 0) * 100, pen, rtol=0, atol=1e-12)
         n, gated = n + len(g), gated + int((~passed).sum())
-    # a few shipped grasps are deeper than 5 mm on this point set: 10 as built, 24 since
-    # their joints were clamped into the limits (issue 23)
+    # a few shipped grasps are deeper than 5 mm: 10 as built, 24 since their joints were
+    # clamped into the limits (issue 23; one of them by its hand depth alone)
     assert n == 941 and 0 < gated < 30
 
 
