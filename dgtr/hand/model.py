@@ -309,6 +309,13 @@ class HandModel:
         return torch.where(self.geom_kind[geom] == CAPSULE, capsule_signed_distance(q, size[:, 0], size[:, 1]),
                            box_signed_distance(q, size))
 
+    def bounding_spheres(self, T_obj_link: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``T_obj_link (B, L, 4, 4)`` -> ``(centres (B, G, 3), radii (G,))``: each primitive's
+        bounding sphere in the object frame, with :meth:`depth_inside`'s 1 mm slack; a point
+        outside every sphere is outside the hand."""
+        T_obj_geom = T_obj_link[:, self.geom_link] @ self._t["T_link_geom"]  # (B, G, 4, 4)
+        return T_obj_geom[..., :3, 3], self._t["geom_bound2"].sqrt()
+
     def pair_signed_distance(self, T_obj_link: torch.Tensor, points: torch.Tensor, batch: torch.Tensor,
                              geom: torch.Tensor) -> torch.Tensor:
         """Signed distance of ``points (M, 3)`` to primitive ``geom (M,)`` of hand ``batch (M,)``

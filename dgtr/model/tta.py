@@ -38,32 +38,42 @@ chosen here (every one is a :class:`TTAConfig` field, and a ``tta_<field>`` opti
 - **Distance form**: unsigned Euclidean distance to the nearest cloud point, summed over
   the selected keypoints (``dist_reduction="sum"``; like ``L_pen``, metres summed over
   points, so the alphas weigh like against like). A keypoint inside the object is also
-  "near" and is pulled to the surface, i.e. out. Measured on 24 mini:test grasps (4
-  objects, each pushed 7 mm into its object; Pen on 8,192 points the TTA did not see,
-  contacts = candidates within 5 mm of the mesh): the sum takes Pen from 5.9 to 1.3 mm
-  mean and keeps 44 of 47 contacts; the mean takes Pen to 0.2 mm but opens the hand
-  (12 contacts). On the unpushed ground truth the sum leaves Pen at ~1 mm and adds
-  contacts (30 -> 45).
+  "near" and is pulled to the surface, i.e. out. Chosen on validation (below): the mean
+  (``dist_reduction="mean"``) keeps the hand penetration-free but opens it, success_all
+  0.6 against 31.2 (raw starts) and 1.9 against 94.4 (pushed ground truth).
 - **L_pen's depth is linear** (``pen_exponent = 1``). The squared depth (the training
   loss's, :mod:`dgtr.model.criterion`) has gradient ``2 depth``, ~100x weaker at mm
-  depths than the distance term's unit gradient: on 12 pushed mini:test grasps it sinks
-  the hand to 9.4 mm (from 5.5) instead of lifting it out.
+  depths than the distance term's unit gradient; on validation it sinks the hands in
+  (eta_np 4.4 from 25.0 on raw starts, 0.0 from 14.4 on pushed ones). (Both choices were
+  first measured on pushed mini:test ground truth; those numbers are superseded.)
 - **tau = 1 cm**: the judge's contact threshold (:data:`sim_eval.metrics.q1.CONTACT_THRESHOLD`),
   about twice the spacing of a 4,096-point cloud of a DexGraspNet-sized object.
-- **Optimiser**: Adam, ``steps = 200``, per-parameter learning rates ``lr_joints = 5e-3``
-  rad, ``lr_rotation = 1e-3`` rad, ``lr_translation = 1e-3`` m: Adam moves each
-  coordinate by at most about its lr per step, so 100 steps can flex a joint ~0.5 rad
-  (a fingertip ~1-2 cm: enough to undo a 5-8 mm push) and turn the palm ~0.1 rad.
+- **Optimiser**: Adam, ``steps = 200``, constant per-parameter learning rates
+  ``lr_joints = 5e-3`` rad, ``lr_rotation = 1e-3`` rad, ``lr_translation = 1e-3`` m: Adam
+  moves each coordinate by at most about its lr per step, so 100 steps can flex a joint
+  ~0.5 rad (a fingertip ~1-2 cm: enough to undo a 5-8 mm push) and turn the palm ~0.1 rad.
+- **How each step is computed** (the same terms and gradients as the whole cloud, to
+  float rounding; tests): the nearest cloud point of a keypoint from its 32 kept
+  candidates (``nearest_candidates``, :class:`~dgtr.model.tta_cloud.CloudNeighbours`),
+  and ``L_pen`` over the cloud points within 1 cm of the hand's bounding spheres
+  (``pen_margin``, :class:`~dgtr.model.tta_cloud.NearHand`); ``0`` for either is the
+  whole cloud every step (the old computation).
 
-The step count and tau were chosen on validation: the shipped model's DMT checkpoint on
-the 10 validation objects of ``mini:train`` (160 grasps; ``scripts/dgtr_tables.sh ... val``,
-``results/dgtr_mini_val/``), judged by the ``dexgraspnet`` protocol. success_any /
-success_all / eta_np: raw 1.9 / 1.9 / 3.1; 50 steps 17.5 / 11.9 / 22.5; 100 steps 26.3 /
-22.5 / 30.6; **200 steps 36.3 / 33.8 / 41.3**; 100 steps with tau 2 cm 26.9 / 26.3 / 27.5;
-200 steps with tau 2 cm 35.6 / 35.0 / 35.6 (Q1 0.07 against 0.04: a tie on success, worse
-on eta_np, so tau stays 1 cm); the vanilla distance at 100 steps 24.4 / 20.6 / 30.6,
-below the generalised one. More steps kept helping up to 200; 400 was not tried (the
-cost is linear in steps).
+Chosen on validation: the shipped weights on the 10 validation objects of ``mini:train``
+(``dgtr/model/weights/dgtr_mini/split.json``'s ``val``), from two starts -- the raw
+predictions (160 grasps) and the first 16 ground-truth grasps of each object pushed 7 mm
+into it (160) -- judged by the ``dexgraspnet`` protocol (``bash scripts/tta_validation.sh
+OUT``; the table: ``results/README.md``, "AB-TTA, faster", and ``results/tta_val/``).
+success_any / success_all / eta_np, raw then pushed: none 12.5 / 7.5 / 25.0, 14.4 / 13.1
+/ 14.4; **200 constant steps 42.5 / 35.6 / 60.6, 96.9 / 95.6 / 98.8**; 100 cosine steps
+at twice the lrs 38.8 / 32.5 / 58.8, 97.5 / 95.0 / 99.4; 50 cosine steps at 4x 38.8 /
+31.2 / 58.8, 97.5 / 94.4 / 98.8; at 2x 36.2 / 30.0 / 56.9; 30 at 6x 34.4 / 28.8 / 57.5.
+Fewer steps tie on the pushed starts but lose 4-8 points of success on the raw ones, so
+the 200 steps stay; ``lr_schedule="cosine"``, ``steps=50``, ``lr_joints=2e-2``,
+``lr_rotation=4e-3`` is the fast option (about a quarter of the time). tau = 1 cm was
+chosen earlier on the same objects (the DMT checkpoint, ``results/dgtr_mini_val*``):
+tau 2 cm tied on success and was worse on eta_np; the vanilla distance was below the
+generalised one.
 - **Rotation**: an axis-angle delta ``omega (B, 3)`` in the palm frame, ``R = R_coarse
   Exp(omega)``, starting at 0: always a proper rotation, no re-normalisation, and the
   step size is an angle.
@@ -77,17 +87,18 @@ cost is linear in steps).
 
 Invalid grasps (:meth:`GraspBatch.valid_mask` false) come back unchanged. The work runs
 on the hand's device and dtype; the grasps and points must be on that device. Each step
-costs one hand-vs-cloud signed-distance pass (:func:`penetration_energy`, culled) and one
-nearest-point search per grasp, linear in grasps and steps: 16 grasps on a 4,096-point
-cloud take 7.3 s for the default 200 steps on 2 CPU threads, about 2.3 ms per grasp and
-step (``tests/benchmarks/test_perf_dgtr_tta.py``; before the culled kernel 8-10 ms on
-one thread).
+costs one hand-vs-cloud signed-distance pass over the points near the hand and a
+candidate search per keypoint, linear in grasps and steps; the whole cloud is searched
+again only for keypoints that moved too far. Old against new default, one object's 16
+grasps: ``tests/benchmarks/test_perf_dgtr_tta.py`` (group ``ab-tta-old-vs-new``) and
+``python scripts/tta_validation.py speed 2`` (seconds per object on 2 threads).
 
 Shapes: ``B`` grasps, ``P`` cloud points, ``K`` keypoints.
 """
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import Sequence
 
 import torch
@@ -96,17 +107,16 @@ from dgtr.geometry.rotations import axis_angle_to_matrix
 from dgtr.grasp import GraspBatch
 from dgtr.hand.joints import clamp_joints
 from dgtr.hand.penetration import penetration_energy
+from dgtr.model.tta_cloud import PAD_DISTANCE, CloudNeighbours, NearHand, nearest_cloud_distance
 
 __all__ = ["TTAConfig", "TTAResult", "ab_tta", "run_ab_tta", "tta_loss_terms", "stack_clouds",
            "nearest_cloud_distance", "LOSS_TERMS", "PAD_DISTANCE"]
 
 #: the named loss terms; :meth:`TTAConfig.weights` weighs exactly these
 LOSS_TERMS = ("pen", "dist", "spen")
-#: clouds of unequal size are padded with a point this far (m) from the origin: it is
-#: never inside a hand nor the nearest point to one, so it adds nothing to any term
-PAD_DISTANCE = 1.0e3
 _OPTIMISERS = {"adam": torch.optim.Adam, "sgd": torch.optim.SGD}
-_CDIST_BUDGET = 1 << 24  # distances per gradient-free nearest-point chunk (64 MiB in float32)
+#: step ``i`` of ``n`` -> the factor on every learning rate
+_SCHEDULES = {"constant": lambda i, n: 1.0, "cosine": lambda i, n: 0.5 * (1.0 + math.cos(math.pi * i / max(1, n)))}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -117,7 +127,7 @@ class TTAConfig:
     alpha_dist: float = 3.0  # alpha_2
     alpha_spen: float = 5.0  # alpha_3
     tau: float = 0.01  # m: a keypoint this close to the cloud is "in contact"
-    steps: int = 200  # chosen on validation (module doc)
+    steps: int = 200  # chosen on validation (module doc; 50 with lr_schedule="cosine" and 4x the lrs: the fast option)
     optimiser: str = "adam"  # "adam" or "sgd"
     lr_joints: float = 5e-3  # rad
     lr_rotation: float = 1e-3  # rad (axis-angle delta)
@@ -128,6 +138,9 @@ class TTAConfig:
     keypoints: str = "contact_candidates"  # or "penetration_keypoints"
     dist_reduction: str = "sum"  # over the selected keypoints: "sum" or "mean"
     pen_exponent: float = 1.0  # per-point power of the depth in L_pen (1: metres, like L_tta-dist)
+    lr_schedule: str = "constant"  # "constant" or "cosine" (each lr times (1 + cos(pi i / steps)) / 2 at step i)
+    nearest_candidates: int = 32  # cloud points kept per keypoint (CloudNeighbours); 0: search the whole cloud each step
+    pen_margin: float = 0.01  # m: L_pen over the cloud points this near the hand (NearHand); 0: the whole cloud each step
     chunk: int = 128  # grasps optimised together (results do not depend on it; raise it on a GPU)
 
     def __post_init__(self) -> None:
@@ -138,13 +151,17 @@ class TTAConfig:
                              f"got {self.keypoints!r}")
         if self.dist_reduction not in ("sum", "mean"):
             raise ValueError(f"dist_reduction: expected 'sum' or 'mean', got {self.dist_reduction!r}")
+        if self.lr_schedule not in _SCHEDULES:
+            raise ValueError(f"lr_schedule: expected one of {sorted(_SCHEDULES)}, got {self.lr_schedule!r}")
+        if self.nearest_candidates < 0:
+            raise ValueError(f"nearest_candidates: expected >= 0, got {self.nearest_candidates!r}")
         if self.optimiser not in _OPTIMISERS:
             raise ValueError(f"optimiser: expected one of {sorted(_OPTIMISERS)}, got {self.optimiser!r}")
         if self.steps < 0 or self.chunk < 1:
             raise ValueError(f"steps >= 0 and chunk >= 1 expected, got steps={self.steps}, chunk={self.chunk}")
         if not self.pen_exponent > 0:
             raise ValueError(f"pen_exponent: expected > 0, got {self.pen_exponent!r}")
-        for name in ("tau", "lr_joints", "lr_rotation", "lr_translation", "beta_t"):
+        for name in ("tau", "pen_margin", "lr_joints", "lr_rotation", "lr_translation", "beta_t"):
             if not getattr(self, name) >= 0:
                 raise ValueError(f"{name}: expected a number >= 0, got {getattr(self, name)!r}")
 
@@ -194,31 +211,6 @@ def stack_clouds(points: torch.Tensor | Sequence[torch.Tensor], n: int) -> torch
     return torch.stack([pad(c) for c in clouds])
 
 
-def nearest_cloud_distance(query: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-    """``query (B, K, 3)``, ``points (B, P, 3)`` -> ``(B, K)`` distance from each query
-    point to its nearest cloud point; differentiable w.r.t. both (the gradient of a
-    minimum is the gradient at the minimiser).
-
-    The nearest point is found without gradients, in chunks of grasps, from squared
-    distances as one batched matrix product (``|p|^2 - 2 q.p``; 30% faster than
-    ``torch.cdist(...).argmin``); the distance to it is then recomputed exactly, so the
-    value does not carry the product's rounding.
-    """
-    B, K, P = query.shape[0], query.shape[1], points.shape[1]
-    if points.ndim != 3 or points.shape[0] != B:
-        raise ValueError(f"points: expected shape ({B}, P, 3), got {tuple(points.shape)}")
-    step = max(1, _CDIST_BUDGET // max(1, K * P))
-    nearest = []
-    with torch.no_grad():
-        for q, p in zip(query.detach().split(step), points.detach().split(step)):
-            d2 = torch.baddbmm((p * p).sum(-1)[:, None, :], q, p.transpose(1, 2), alpha=-2)  # (b, K, P) minus |q|^2
-            nearest.append(d2.min(-1).indices)
-    nearest = torch.cat(nearest) if nearest else torch.zeros(0, K, dtype=torch.long, device=query.device)  # (B, K)
-    p_near = points.gather(1, nearest[..., None].expand(-1, -1, 3))  # (B, K, 3)
-    diff = query - p_near
-    return (diff * diff).sum(-1).clamp_min(1e-18).sqrt()
-
-
 def _keypoints(hand, T_obj_link: torch.Tensor, which: str) -> torch.Tensor:
     if which == "contact_candidates":
         return hand.contact_candidates(T_obj_link)  # (B, 140, 3)
@@ -226,7 +218,8 @@ def _keypoints(hand, T_obj_link: torch.Tensor, which: str) -> torch.Tensor:
 
 
 def tta_loss_terms(hand, grasps: GraspBatch, points: torch.Tensor, config: TTAConfig,
-                   coarse_near: torch.Tensor | None = None) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+                   coarse_near: torch.Tensor | None = None, neighbours: CloudNeighbours | None = None,
+                   near_hand: NearHand | None = None) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
     """The AB-TTA terms of ``B`` grasps.
 
     Args:
@@ -236,17 +229,25 @@ def tta_loss_terms(hand, grasps: GraspBatch, points: torch.Tensor, config: TTACo
         config: :class:`TTAConfig` (``tau``, ``distance``, ``keypoints``, the alphas).
         coarse_near: ``(B, K)`` bool, keypoints within ``tau`` in the coarse grasp (the
             generalised distance); ``None`` = vanilla.
+        neighbours: a :class:`~dgtr.model.nearest.CloudNeighbours` of ``points`` with
+            ``far = tau`` (the same terms and gradients, from a few candidates per
+            keypoint); ``None``: every keypoint against the whole cloud.
+        near_hand: a :class:`~dgtr.model.tta_cloud.NearHand` of ``points``: ``L_pen``
+            over the points it keeps (the same term); ``None``: over the whole cloud.
 
     Returns:
         ``({"pen", "dist", "spen", "total"}: each (B,), near (B, K) bool)``: ``near`` is the
         current ``d_k < tau``; ``total`` the weighted sum.
     """
     T = hand.link_poses(grasps)  # (B, L, 4, 4)
-    d = nearest_cloud_distance(_keypoints(hand, T, config.keypoints), points)  # (B, K)
+    keypoints = _keypoints(hand, T, config.keypoints)  # (B, K, 3)
+    d = (nearest_cloud_distance(keypoints, points) if neighbours is None  # (B, K)
+         else neighbours.distance(keypoints, always=coarse_near))
     near = d.detach() < config.tau
     selected = near if coarse_near is None else near | coarse_near
     terms = {
-        "pen": penetration_energy(hand, T, points, exponent=config.pen_exponent),
+        "pen": penetration_energy(hand, T, points if near_hand is None else near_hand.points(*hand.bounding_spheres(T)),
+                                  exponent=config.pen_exponent),
         "dist": (d * selected).sum(-1),
         "spen": hand.self_penetration_energy(T),
     }
@@ -278,6 +279,11 @@ def _optimise(hand, grasps: GraspBatch, points: torch.Tensor, config: TTAConfig,
         with torch.no_grad():
             T = hand.link_poses(grasps)
             coarse_near = nearest_cloud_distance(_keypoints(hand, T, config.keypoints), points) < config.tau
+    neighbours = (CloudNeighbours(points, candidates=config.nearest_candidates, far=config.tau)
+                  if config.nearest_candidates else None)
+    near_hand = NearHand(points, margin=config.pen_margin) if config.pen_margin else None
+    schedule = _SCHEDULES[config.lr_schedule]
+    base_lr = [group["lr"] for group in opt.param_groups]
 
     def record(terms: dict[str, torch.Tensor], near: torch.Tensor) -> None:
         if history is not None:
@@ -286,18 +292,20 @@ def _optimise(hand, grasps: GraspBatch, points: torch.Tensor, config: TTAConfig,
             history["n_selected"].append((near if coarse_near is None else near | coarse_near).sum(-1).to(
                 terms["total"].dtype))
 
-    for _ in range(config.steps):
+    for i in range(config.steps):
         opt.zero_grad(set_to_none=True)
-        terms, near = tta_loss_terms(hand, current(), points, config, coarse_near)
+        terms, near = tta_loss_terms(hand, current(), points, config, coarse_near, neighbours, near_hand)
         record(terms, near)
         terms["total"].sum().backward()
+        for group, lr in zip(opt.param_groups, base_lr):
+            group["lr"] = lr * schedule(i, config.steps)
         opt.step()
         with torch.no_grad():
             joints.copy_(clamp_joints(joints))
     with torch.no_grad():
         out = current()
         if history is not None:
-            record(*tta_loss_terms(hand, out, points, config, coarse_near))
+            record(*tta_loss_terms(hand, out, points, config, coarse_near, neighbours, near_hand))
     return GraspBatch(out.translation.detach(), out.rotation.detach(), out.joints.detach(), grasps.scale)
 
 

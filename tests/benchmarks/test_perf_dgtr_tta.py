@@ -84,3 +84,43 @@ def test_ab_tta_16_grasps_one_object(benchmark, cloud):
     out = benchmark.pedantic(lambda: ab_tta(hand, grasps, cloud[0], cfg), rounds=1 if disabled else 3,
                              iterations=1, warmup_rounds=0)
     assert len(out) == 16
+
+
+@pytest.fixture(scope="module")
+def val_object():
+    """The shipped DGTR's 16 raw grasps of the first validation object of ``mini:train``, and
+    its observation cloud (``bench run``'s: 4,096 points, seed 0)."""
+    import json
+
+    from bench.evaluate import observations
+    from dgtr.data.specs import open_dataset
+    from dgtr.model.method import SHIPPED_CHECKPOINT, DGTRMethod
+
+    code = json.loads((SHIPPED_CHECKPOINT / "split.json").read_text())["val"][0]
+    ds = open_dataset("mini:train")
+    obs = observations(code, ds.load_object(code), ds.grasps(code).scale.numpy())
+    method = DGTRMethod(tta=False)
+    return method.hand, method.predict(obs, seed=0)[0], obs[0].points
+
+
+#: the defaults before the [learning] issue's faster AB-TTA, through TTAConfig's fields
+OLD_TTA = dict(steps=200, lr_joints=5e-3, lr_rotation=1e-3, lr_schedule="constant", nearest_candidates=0,
+               pen_margin=0.0)
+
+
+@pytest.mark.parametrize("setting", ["old_default", "new_default"])
+@pytest.mark.benchmark(group="ab-tta-old-vs-new")
+def test_ab_tta_old_vs_new_default(benchmark, val_object, setting):
+    """AB-TTA of one object's 16 grasps: the old default (200 constant-lr steps, every
+    keypoint and every cloud point each step) and the new (:class:`TTAConfig`'s)."""
+    import dataclasses
+
+    hand, grasps, cloud = val_object
+    cfg = TTAConfig(**OLD_TTA) if setting == "old_default" else TTAConfig()
+    disabled = benchmark.disabled
+    if disabled:
+        cfg = dataclasses.replace(cfg, steps=2)
+    with torch.enable_grad():
+        out = benchmark.pedantic(lambda: ab_tta(hand, grasps, cloud, cfg), rounds=1 if disabled else 3,
+                                 iterations=1, warmup_rounds=0)
+    assert len(out) == 16 and not torch.equal(out.joints, grasps.joints)
