@@ -2,9 +2,10 @@
 # How many of a dataset's own grasps change outcome when their joints are clamped into
 # the hand's limits first (the dexgraspnet protocol judges the pose as given, with
 # unlimited joints, joint_limits = "none"): `gt` on the split, then the same grasps
-# clamped (dgtr.hand.joints.clamp_joints) and scored as file: predictions, compared
-# grasp by grasp. The bundled mini benchmark is clamped since issue 23
-# (scripts/clamp_bundled_grasps.py), so on it this finds nothing to clamp. Usage:
+# clamped (dgtr.hand.joints.clamp_joints) and scored as file: predictions (all of them:
+# n_grasps=None, as gt has no cap), compared grasp by grasp. The bundled mini benchmark
+# is clamped since issue 23 (scripts/clamp_bundled_grasps.py), so on it this finds
+# nothing to clamp. Usage:
 #
 #   bash scripts/rejudge_clamped.sh [DATASET] [OUT]     (defaults: mini:test, a temporary folder)
 set -euo pipefail
@@ -29,7 +30,7 @@ for f in sorted((out / "stored" / "predictions" / "gt").glob("*.npz")):
     np.savez(out / "clamped" / f.name, **z)
 print(f"grasps with a joint outside the limits: {changed} of {n}")
 PY
-bench run --dataset "$DATASET" --methods "file:$OUT/clamped" --workers 2 --timing-objects 0 --out "$OUT/clamped_run" >/dev/null
+bench run --dataset "$DATASET" --methods "file:$OUT/clamped" --method-arg file-clamped.n_grasps=None --workers 2 --timing-objects 0 --out "$OUT/clamped_run" >/dev/null
 python - "$OUT" <<'PY'
 import sys
 import pandas as pd

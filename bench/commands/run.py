@@ -22,7 +22,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         f"group {ENTRY_POINT_GROUP}, module:Class for any importable GraspMethod, or file:PATH "
                         "for grasps predicted elsewhere (a folder of <code>.npz, as OUT/predictions/<label>/; one "
                         ".npz with a code array; a DexGraspNet-layout folder; a CSV of code, scale and the 28 qpos "
-                        "names: baselines/predictions.py). LABEL "
+                        "names: baselines/predictions.py; the first 16 per (object, scale), as the learned methods "
+                        "predict, unless LABEL.n_grasps is given). LABEL "
                         "(default: the name) names the method's rows and its --method-arg options; use two "
                         "labels to run one method twice with different options, e.g. dgtr,notta=dgtr")
     p.add_argument("--method-arg", dest="method_args", action="append", default=[], metavar="LABEL.KEY=VALUE",
