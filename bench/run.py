@@ -6,7 +6,9 @@ Writes, under ``--out DIR``:
   (:mod:`bench.tables`); ``grasps.parquet`` too when pyarrow is installed;
 - ``summary.csv``: one row per method, computed from those two tables alone
   (:mod:`bench.summary`, which defines every aggregate), and ``summary.md``: the same rows
-  in the paper's Table 1 layout, rounded as the paper rounds;
+  in the paper's Table 1 layout, rounded as the paper rounds; with ``bootstrap=N``, both
+  also carry 95% bootstrap-over-objects intervals of the main metrics, seeded by ``seed``
+  (:mod:`bench.bootstrap`; without it they are exactly what they were before);
 - ``manifest.json``: the run's identity (dataset and its digest, every protocol
   parameter, each method's description: name, options, checkpoint digest, parameter
   count; seed, code version) and provenance (command, git commit with its dirty flag,
@@ -60,7 +62,7 @@ from dgtr.learning.method import GraspMethod, MethodError
 from baselines.predictions import save_prediction
 from dgtr.learning.registry import MethodSpec, build_method
 from bench.evaluate import OBSERVATION_POINTS, object_metrics, observations
-from bench.summary import summarise_run, write_summary, write_summary_md
+from bench.summary import read_tables, run_title, summarise, summarise_run, write_summary, write_summary_md
 from bench.journal import RunFolder
 from bench.tables import GRASP_COLUMNS, OBJECT_COLUMNS, empty_object_row, grasp_rows, object_row
 from dgtr.data.specs import open_dataset
@@ -149,6 +151,9 @@ class RunPlan:
     ``force``: discard a different (or malformed) run found in ``out`` and start over.
     ``timing_objects``: how many objects (the first ones) get a batch-1 inference timing
     (``t_inf_ms``; 0: none).
+    ``bootstrap``: replicates of the bootstrap-over-objects intervals added to the summary
+    (:mod:`bench.bootstrap`, seeded by ``seed``; 0: none). Not part of the run's identity:
+    a finished run given one gets its intervals from its tables, without simulating again.
     ``executor``: ``"local"`` (a process pool of ``workers``) or ``"ray"`` (Ray tasks, on
     the cluster at ``address`` or a local instance of ``workers`` CPUs); the same tables
     and the same resume either way.
@@ -177,6 +182,7 @@ class RunPlan:
     address: str | None = None
     inference: str = "driver"
     inference_gpus: float = 1.0
+    bootstrap: int = 0
 
     def __post_init__(self):
         for name in ("grasps_per_object", "max_objects", "workers", "batch_objects"):
@@ -199,6 +205,9 @@ class RunPlan:
         t = self.timing_objects
         if isinstance(t, bool) or not isinstance(t, int) or t < 0:
             raise UsageError(f"timing_objects: expected a non-negative integer, got {t!r}")
+        b = self.bootstrap
+        if isinstance(b, bool) or not isinstance(b, int) or b < 0:
+            raise UsageError(f"bootstrap: expected a non-negative integer, got {b!r}")
 
     @property
     def labels(self) -> list[str]:
@@ -291,6 +300,11 @@ def run_benchmark(*, log=None, **arguments) -> list[dict]:
         run = _open_run(plan, stack, log)
         if run.folder.finished:
             log(f"{run.out}: this run is already complete; its tables are unchanged (pass --force to run it again)")
+            if plan.bootstrap:
+                from bench.bootstrap import bootstrap_run
+
+                log(f"{run.out}: adding bootstrap intervals ({plan.bootstrap} replicates) from its tables")
+                return bootstrap_run(run.out, n=plan.bootstrap, seed=plan.seed)
             return summarise_run(run.out, protocol=run.proto.name, methods=plan.labels)
         if run.folder.done:
             log(f"{run.out}: resuming: {len(run.folder.done)} of {len(run.order)} (method, object) results "
@@ -403,9 +417,15 @@ def finish_run(plan: RunPlan, run: OpenRun, manifest: dict, *, predict_s: dict[s
             log(f"{spec.label}: {note}")
     out, proto = run.out, run.proto
     run.folder.write_tables(run.order, GRASP_COLUMNS, OBJECT_COLUMNS)
-    rows = summarise_run(out, protocol=proto.name, methods=plan.labels)
-    write_summary_md(out / "summary.md", rows,
-                     title=f"{plan.dataset}, protocol {proto.name}, {len(run.codes)} objects")
+    grasps, objects = read_tables(out)
+    rows, note = summarise(grasps, objects, protocol=proto.name, methods=plan.labels), None
+    if plan.bootstrap:
+        from bench.bootstrap import add_intervals, bootstrap_record, interval_note
+
+        rows = add_intervals(rows, grasps, objects, n=plan.bootstrap, seed=plan.seed)
+        note = interval_note(plan.bootstrap, plan.seed)
+        manifest["bootstrap"] = bootstrap_record(plan.bootstrap, plan.seed)
+    write_summary_md(out / "summary.md", rows, title=run_title(plan.dataset, proto.name, len(run.codes)), note=note)
     write_summary(out / "summary.csv", rows)  # last: a run with a summary.csv is complete
     manifest["finished"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
     manifest["seconds"] = round(time.time() - t_start, 1)

@@ -21,6 +21,14 @@ One row per method (:data:`SUMMARY_COLUMNS`; percentages 0-100):
 Q1, η_np, η_tb, η_success (= ``success_any``), success_all, Pen, δt, δr, δq, T_inf,
 rounded as the paper rounds (Q1 and Pen to 3 decimals, percentages and T_inf to 1).
 
+:data:`POOLED_OVER` says how each metric pools its objects: a mean over the method's
+grasps (an object weighs as many grasps as it has) or over its objects (each weighs one).
+It is what lets :mod:`bench.bootstrap` resample objects without a second definition of any
+aggregate. With a bootstrap (``bench run --bootstrap N``), a row also holds ``<metric>_lo``
+and ``<metric>_hi``; :func:`write_summary` then appends those columns (after
+:data:`SUMMARY_COLUMNS`, in :data:`METRICS` order) and :func:`summary_markdown` shows
+``value [lo, hi]``. Rows without them are written exactly as before.
+
 :data:`HIGHER_IS_BETTER` says which way each metric improves (for leaderboards and
 regression checks).
 """
@@ -33,8 +41,9 @@ import pandas as pd
 
 from sim_eval.metrics.penetration import eta_np, eta_tb
 
-__all__ = ["SUMMARY_COLUMNS", "METRICS", "HIGHER_IS_BETTER", "TABLE1", "summarise", "summarise_run", "write_summary",
-           "summary_markdown", "write_summary_md"]
+__all__ = ["SUMMARY_COLUMNS", "METRICS", "HIGHER_IS_BETTER", "TABLE1", "POOLED_OVER", "summarise", "read_tables",
+           "summarise_run", "interval_columns", "write_summary", "summary_markdown", "write_summary_md",
+           "run_title"]
 
 METRICS = ["q1", "pen_cm", "hand_depth_cm", "eta_np", "eta_tb", "success_any", "success_all", "delta_t", "delta_r",
            "delta_q"]
@@ -45,6 +54,13 @@ TABLE1 = [("q1", "Q1 ↑", 3), ("eta_np", "η_np (%) ↑", 1), ("eta_tb", "η_tb
           ("success_any", "η_success (%) ↑", 1), ("success_all", "success_all (%) ↑", 1), ("pen_cm", "Pen (cm) ↓", 3),
           ("delta_t", "δt (%) ↑", 1), ("delta_r", "δr (%) ↑", 1), ("delta_q", "δq (%) ↑", 1),
           ("t_inf_ms", "T_inf (ms) ↓", 1)]
+#: how :func:`summarise` pools a method's objects into each metric: ``"grasps"``, a mean
+#: over all its grasps (each object weighs its grasp count; an object without grasps adds
+#: nothing), or ``"objects"``, a mean over its object rows (each weighs one). Pen and hand
+#: depth (means over the valid grasps only) are not listed: nothing resamples them yet.
+#: tests/test_bootstrap.py checks this against summarise on resampled tables.
+POOLED_OVER = dict.fromkeys(("q1", "eta_np", "eta_tb", "success_any", "success_all"), "grasps") | dict.fromkeys(
+    ("delta_t", "delta_r", "delta_q"), "objects")
 
 
 def summarise(grasps: pd.DataFrame, objects: pd.DataFrame, *, protocol: str,
@@ -79,38 +95,75 @@ def summarise(grasps: pd.DataFrame, objects: pd.DataFrame, *, protocol: str,
     return rows
 
 
-def summarise_run(out: str | Path, *, protocol: str, methods: list[str] | None = None) -> list[dict]:
-    """:func:`summarise` of ``out/grasps.csv`` and ``out/objects.csv``."""
+def read_tables(out: str | Path) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """``(grasps, objects)``: ``out/grasps.csv`` and ``out/objects.csv`` as every reader reads them."""
     out = Path(out)
     grasps = pd.read_csv(out / "grasps.csv", keep_default_na=False, na_values=["nan", ""])
     objects = pd.read_csv(out / "objects.csv", keep_default_na=False, na_values=["nan", ""])
+    return grasps, objects
+
+
+def summarise_run(out: str | Path, *, protocol: str, methods: list[str] | None = None) -> list[dict]:
+    """:func:`summarise` of ``out/grasps.csv`` and ``out/objects.csv``."""
+    grasps, objects = read_tables(out)
     return summarise(grasps, objects, protocol=protocol, methods=methods)
 
 
+def interval_columns(rows: list[dict]) -> list[str]:
+    """The ``<metric>_lo``, ``<metric>_hi`` columns the rows carry, in :data:`METRICS` order."""
+    keys = set().union(*rows) if rows else set()
+    return [f"{m}_{end}" for m in METRICS if f"{m}_lo" in keys for end in ("lo", "hi")]
+
+
 def write_summary(path: str | Path, rows: list[dict]) -> None:
-    """``summary.csv``: floats with 4 decimals."""
+    """``summary.csv``: floats with 4 decimals; :data:`SUMMARY_COLUMNS`, then the rows'
+    interval columns if they have any (:func:`interval_columns`)."""
     from bench.journal import atomic_write_text
 
-    frame = pd.DataFrame(rows, columns=SUMMARY_COLUMNS)
+    frame = pd.DataFrame(rows, columns=SUMMARY_COLUMNS + interval_columns(rows))
     atomic_write_text(Path(path), frame.to_csv(index=False, float_format="%.4f", lineterminator="\n"))
 
 
-def summary_markdown(rows: list[dict], *, title: str | None = None) -> str:
-    """The rows as a Markdown table in :data:`TABLE1`'s layout (``-`` for a missing value)."""
-    def cell(v, nd):
-        return "-" if v is None or (isinstance(v, float) and not np.isfinite(v)) else f"{float(v):.{nd}f}"
+def _missing(v) -> bool:
+    return v is None or (isinstance(v, float) and not np.isfinite(v))
 
+
+def _cell(r: dict, key: str, nd: int) -> str:
+    """One metric of row ``r``: ``-`` when missing; ``value [lo, hi]`` when the row has the
+    metric's interval; bold when ``<key>_vs_best`` is ``best``, `` ≈`` after it when
+    ``inside`` (:mod:`bench.leaderboard`'s marks)."""
+    v = r.get(key)
+    if _missing(v):
+        return "-"
+    mark = r.get(f"{key}_vs_best")
+    text = f"**{float(v):.{nd}f}**" if mark == "best" else f"{float(v):.{nd}f}"
+    lo, hi = r.get(f"{key}_lo"), r.get(f"{key}_hi")
+    if not (_missing(lo) or _missing(hi)):
+        text += f" [{float(lo):.{nd}f}, {float(hi):.{nd}f}]"
+    return text + (" ≈" if mark == "inside" else "")
+
+
+def summary_markdown(rows: list[dict], *, title: str | None = None, note: str | None = None) -> str:
+    """The rows as a Markdown table in :data:`TABLE1`'s layout (``-`` for a missing value;
+    intervals and marks: :func:`_cell`); ``note``: a paragraph after the table."""
     lines = [f"**{title}**", ""] if title else []
     lines.append("| method | objects | grasps | " + " | ".join(h for _, h, _ in TABLE1) + " |")
     lines.append("|---|---:|---:|" + "---:|" * len(TABLE1))
     for r in rows:
         lines.append(f"| {r['method']} | {r['n_objects']} | {r['n_grasps']} | "
-                     + " | ".join(cell(r.get(k), nd) for k, _, nd in TABLE1) + " |")
+                     + " | ".join(_cell(r, k, nd) for k, _, nd in TABLE1) + " |")
+    if note:
+        lines += ["", note]
     return "\n".join(lines) + "\n"
 
 
-def write_summary_md(path: str | Path, rows: list[dict], *, title: str | None = None) -> None:
+def write_summary_md(path: str | Path, rows: list[dict], *, title: str | None = None, note: str | None = None) -> None:
     """``summary.md``: :func:`summary_markdown`."""
     from bench.journal import atomic_write_text
 
-    atomic_write_text(Path(path), summary_markdown(rows, title=title))
+    atomic_write_text(Path(path), summary_markdown(rows, title=title, note=note))
+
+
+def run_title(dataset: str, protocol: str, n_objects: int) -> str:
+    """``summary.md``'s title: ``mini:test, protocol dexgraspnet, 3 objects``."""
+    return f"{dataset}, protocol {protocol}, {n_objects} objects"

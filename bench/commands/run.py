@@ -62,6 +62,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timing-objects", type=non_negative_int, default=10, metavar="N",
                    help="time each method's inference at batch 1 on the first N objects (an extra, discarded "
                         "predict call each): summary.csv's t_inf_ms is their median (default 10; 0: none)")
+    p.add_argument("--bootstrap", type=non_negative_int, default=0, metavar="N",
+                   help="add 95%% bootstrap-over-objects intervals (N replicates, seeded by --seed) of success_any, "
+                        "success_all, eta_np, eta_tb, q1 and delta_t to summary.csv (<metric>_lo, <metric>_hi) and "
+                        "summary.md (default 0: none). On a finished run: from its tables, no simulation")
     p.add_argument("--out", type=Path, required=True,
                    help="output folder (summary.csv, grasps.csv, objects.csv, manifest.json, journal.jsonl). "
                         "Rerunning the same command on it resumes a killed or interrupted run (finished objects "
@@ -89,7 +93,8 @@ def run(args: argparse.Namespace) -> int:
                          seed=args.seed, workers=args.workers, batch_objects=args.batch_objects, out=args.out,
                          force=args.force, progress=sys.stderr.isatty(), timing_objects=args.timing_objects,
                          executor=args.executor, address=args.address, inference=args.inference,
-                         inference_gpus=1.0 if args.inference_gpus is None else args.inference_gpus)
+                         inference_gpus=1.0 if args.inference_gpus is None else args.inference_gpus,
+                         bootstrap=args.bootstrap)
     print(" | ".join(SUMMARY_COLUMNS))
     for r in rows:
         print(" | ".join(f"{r[c]:.2f}" if isinstance(r[c], float) else str(r[c]) for c in SUMMARY_COLUMNS))
