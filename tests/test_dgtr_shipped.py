@@ -18,7 +18,9 @@ def test_shipped_checkpoint_is_complete_and_small():
     # the config the run dumped is the one the weights were saved with
     # (compared as configs: a field added since the run reads as its default in both)
     assert TrainConfig.from_toml(SHIPPED_CHECKPOINT / "config.toml") == TrainConfig.from_dict(doc["config"])
-    assert doc["meta"]["trained_steps"] == TrainConfig.from_dict(doc["config"]).train.total_steps
+    # the run's final weights, or the stage end chosen on validation (bench ship --step)
+    total = TrainConfig.from_dict(doc["config"]).train.total_steps
+    assert doc["meta"]["trained_steps"] == doc["meta"].get("selected_step", total) <= total
     state = torch.load(SHIPPED_CHECKPOINT / "weights.pt", weights_only=True)
     assert not any(k.startswith(("optim.", "matching.")) for k in state)  # weights only
 
