@@ -37,7 +37,7 @@ import torch
 
 from dgtr.grasp import GraspBatch
 
-__all__ = ["ObjectCase", "load_cases", "reference_sets", "palm_ratio", "swap_test", "query_spread", "train_eval_gap",
+__all__ = ["ObjectCase", "load_cases", "reference_sets", "palm_ratio", "swap_test", "query_spread", "train_eval_gap", "output_gap",
            "blind_palms", "gt_subsets", "diagnose"]
 
 
@@ -178,10 +178,17 @@ def train_eval_gap(model: torch.nn.Module, clouds: torch.Tensor, *, seed: int = 
             b = model(clouds)
     finally:
         model.train(was)
+    palm_cm, rotation_deg = output_gap(a, b)
+    return dict(palm_cm=palm_cm, rotation_deg=rotation_deg)
+
+
+def output_gap(a: dict, b: dict) -> tuple[float, float]:
+    """Mean palm distance (cm) and rotation angle (deg) between two DGTR outputs
+    (``translation (B, N, 3)``, ``rotation (B, N, 3, 3)``), query by query."""
     d = (a["translation"] - b["translation"]).norm(dim=-1).mean()
     rel = a["rotation"].transpose(-1, -2) @ b["rotation"]
     cos = ((rel.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2).clamp(-1, 1)
-    return dict(palm_cm=100 * float(d), rotation_deg=math.degrees(float(torch.arccos(cos).mean())))
+    return 100 * float(d), math.degrees(float(torch.arccos(cos).mean()))
 
 
 def gt_subsets(cases: Sequence[ObjectCase], k: int, *, seed: int = 0) -> tuple[list[GraspBatch], list[torch.Tensor]]:

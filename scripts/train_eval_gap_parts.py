@@ -13,17 +13,11 @@ Run from the repository root:
 """
 from __future__ import annotations
 
-import math
 import sys
 
 import torch
 
-
-def _gap(a: dict, b: dict) -> tuple[float, float]:
-    d = (a["translation"] - b["translation"]).norm(dim=-1).mean()
-    rel = a["rotation"].transpose(-1, -2) @ b["rotation"]
-    cos = ((rel.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2).clamp(-1, 1)
-    return 100 * float(d), math.degrees(float(torch.arccos(cos).mean()))
+from bench.diagnose import output_gap
 
 
 @torch.no_grad()
@@ -44,7 +38,7 @@ def gap_parts(model: torch.nn.Module, clouds: torch.Tensor, *, seed: int = 0) ->
                 if isinstance(m, types):
                     m.train()
         torch.manual_seed(seed)
-        out[name] = _gap(ref, model(clouds))
+        out[name] = output_gap(ref, model(clouds))
         for k, v in model.named_buffers():
             v.copy_(buffers[k])
     model.eval()
