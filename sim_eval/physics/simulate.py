@@ -119,7 +119,7 @@ def _ramp_ctrl(ramp: np.ndarray, t: float, close_time: float) -> np.ndarray:
 
 
 def _settle(scene: HoldScene, *, start_joints, target_joints, ramp, R_palm_obj, t_palm_obj,
-            chunk: int, budget: _Budget) -> bool:
+            chunk: int, budget: _Budget, on_chunk=None) -> bool:
     """Phase 1; returns whether the simulation stayed stable."""
     p = scene.protocol
     m, d = scene.model, scene.data
@@ -133,6 +133,8 @@ def _settle(scene: HoldScene, *, start_joints, target_joints, ramp, R_palm_obj, 
             d.ctrl[:] = _ramp_ctrl(ramp, d.time, p.close_time)
         budget.step(m, d, n)
         done += n
+        if on_chunk is not None:
+            on_chunk(-1)
         if not _finite(d) or _warning_count(d) != w0:
             return False
     return True
@@ -151,7 +153,8 @@ def _empty(reason: str) -> dict[str, np.ndarray]:
 
 def hold_directions(scene: HoldScene, *, start_joints: np.ndarray, target_joints: np.ndarray,
                     R_palm_obj: np.ndarray, t_palm_obj: np.ndarray,
-                    ramp: np.ndarray | None = None, reference: bool = False) -> dict[str, np.ndarray]:
+                    ramp: np.ndarray | None = None, reference: bool = False,
+                    on_chunk=None) -> dict[str, np.ndarray]:
     """Settle one grasp and test the six directions (see the module doc).
 
     Args:
@@ -164,6 +167,9 @@ def hold_directions(scene: HoldScene, *, start_joints: np.ndarray, target_joints
             ``target_joints``.
         reference: the slow reference loop (one step at a time, no early exit or success);
             it keeps to the same budget.
+        on_chunk: optional ``on_chunk(phase)``, called after every chunk of steps with
+            ``phase`` -1 while settling, else the direction's index; it may read
+            ``scene.data`` and must not change it (``bench render --rollout`` records frames).
 
     Returns:
         dict with ``held (6,) bool``, ``displacement (6,)`` m, ``rotation_deg (6,)``,
@@ -173,7 +179,7 @@ def hold_directions(scene: HoldScene, *, start_joints: np.ndarray, target_joints
     budget = _Budget(scene.protocol)
     try:
         return _hold(scene, start_joints=start_joints, target_joints=target_joints, R_palm_obj=R_palm_obj,
-                     t_palm_obj=t_palm_obj, ramp=ramp, reference=reference, budget=budget)
+                     t_palm_obj=t_palm_obj, ramp=ramp, reference=reference, budget=budget, on_chunk=on_chunk)
     except _OutOfBudget:
         return _empty("budget")
     finally:
@@ -181,13 +187,13 @@ def hold_directions(scene: HoldScene, *, start_joints: np.ndarray, target_joints
 
 
 def _hold(scene: HoldScene, *, start_joints, target_joints, R_palm_obj, t_palm_obj, ramp, reference: bool,
-          budget: _Budget) -> dict[str, np.ndarray]:
+          budget: _Budget, on_chunk=None) -> dict[str, np.ndarray]:
     """:func:`hold_directions`' body; raises :class:`_OutOfBudget` when ``budget`` is spent."""
     p = scene.protocol
     m, d = scene.model, scene.data
     chunk = 1 if reference else p.check_every
     if not _settle(scene, start_joints=start_joints, target_joints=target_joints, ramp=ramp,
-                   R_palm_obj=R_palm_obj, t_palm_obj=t_palm_obj, chunk=chunk, budget=budget):
+                   R_palm_obj=R_palm_obj, t_palm_obj=t_palm_obj, chunk=chunk, budget=budget, on_chunk=on_chunk):
         return _empty("unstable")
     pos0, quat0 = _pose(scene)
     state = np.empty(mujoco.mj_stateSize(m, _STATE))
@@ -209,6 +215,8 @@ def _hold(scene: HoldScene, *, start_joints, target_joints, R_palm_obj, t_palm_o
             n = min(chunk, p.hold_steps - done)
             budget.step(m, d, n)
             done += n
+            if on_chunk is not None:
+                on_chunk(k)
             if not _finite(d) or _warning_count(d) != w0:
                 reason = "unstable"
                 break
