@@ -85,7 +85,7 @@ def report_page():
     from bench.report import build_report
 
     out = Path(tempfile.mkdtemp()) / "report.html"
-    build_report([RUN], out, gallery=False)
+    build_report([RUN], out, gallery_methods=["dgtr"], gallery_objects=1, per_object=2, tile_size=64)
     return out
 
 
@@ -100,10 +100,12 @@ def test_report_page_holds_every_section_offline(report_page):
     # offline: nothing is fetched
     assert not re.search(r'(src|href)="(https?:)?//', page) and "<link" not in page
     images = _images(page)
-    assert len(images) == 5  # scatter, directions, ROC of Q1 over all and over simulated grasps, failures
+    # scatter, directions, ROC of Q1 over all and over simulated grasps, failures; the gallery's one grid
+    assert len(images) == 6 and "<h3>dgtr: proc-bowl-100</h3>" in page
+    assert images[-1].size[0] >= 2 * 64  # two tiles side by side
     for im in images:
         a = np.asarray(im.convert("RGB"), dtype=np.float64)
-        assert a.shape[0] > 200 and a.shape[1] > 200 and a.std() > 5  # drawn, not blank
+        assert min(a.shape[:2]) > 64 and a.std() > 5  # drawn, not blank
     # the table's AUC is the one of grasps.csv (gt on the simulated grasps, an independent recomputation)
     g = pd.read_csv(RUN / "grasps.csv", keep_default_na=False)
     g = g[(g["method"] == "gt") & ~g["reason"].isin(["penetration", "invalid_input"])]
@@ -112,6 +114,13 @@ def test_report_page_holds_every_section_offline(report_page):
     auc = (ranks[pos].sum() - pos.sum() * (pos.sum() + 1) / 2) / (pos.sum() * (~pos).sum())
     row = re.search(r"<tr><td>gt</td>(.*?)</tr>", page).group(1)
     assert re.findall(r'<td class="n">([^<]*)</td>', row)[-1] == f"{auc:.2f}"
+
+
+def test_report_without_gallery(tmp_path):
+    from bench.report import build_report
+
+    page = build_report([RUN], tmp_path / "r.html", gallery=False).read_text()
+    assert len(_images(page)) == 5 and "<h2>Gallery</h2>" not in page
 
 
 def test_bench_report_cli_errors(tmp_path):
@@ -142,7 +151,7 @@ def test_report_renders_in_a_real_browser(report_page, tmp_path):
     body = re.search(r"<body[^>]*>", dom).group(0)
     n = int(re.search(r'data-images="(\d+)"', body).group(1))
     loaded = int(re.search(r'data-images-loaded="(\d+)"', body).group(1))
-    assert n == 5 and loaded == n  # every embedded image decoded in the browser
+    assert n == 6 and loaded == n  # every embedded image decoded in the browser
     shot = tmp_path / "shot.png"
     subprocess.run([exe, *flags, "--window-size=1000,1400", f"--screenshot={shot}", url], capture_output=True,
                    timeout=120)

@@ -29,6 +29,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from bench.render.backends import prefer_headless_gl
+
+    prefer_headless_gl()  # before anything imports mujoco
     from bench.report import build_report
     from dgtr.errors import UsageError
 
