@@ -65,7 +65,8 @@ def object_metrics(grasps: GraspBatch, hold) -> dict[str, np.ndarray | dict | fl
         ``q1 (B,)``, ``pen_cm (B,)``, ``hand_depth_cm (B,)`` (both NaN where invalid),
         ``held (B, 6)``,
         ``displacement (B, 6)``, ``rotation_deg (B, 6)``, ``reason (B,)``, ``seconds``,
-        and ``diversity`` (:func:`diversity_metrics` of the valid grasps).
+        ``margin_g (B, 6)`` (``None`` when the margin was not computed), and
+        ``diversity`` (:func:`diversity_metrics` of the valid grasps).
     """
     if hold.q1 is None:
         raise ValueError("hold: no Q1 in this result (judge it with q1=True)")
@@ -74,4 +75,5 @@ def object_metrics(grasps: GraspBatch, hold) -> dict[str, np.ndarray | dict | fl
     hand_depth = pen_cm(hold.hand_depth_m)  # the other side (a buried hand)
     return dict(q1=hold.q1, pen_cm=pen, hand_depth_cm=hand_depth, held=hold.held, displacement=hold.displacement,
                 rotation_deg=hold.rotation_deg, reason=hold.grasp_reason, seconds=hold.seconds,
+                margin_g=hold.margin_g,
                 diversity=diversity_metrics(grasps[torch.as_tensor(np.flatnonzero(ok))]))

@@ -32,6 +32,14 @@ batch in the pool at once (its workers run the hold test and Q1, objects in para
 and commits the objects in order as their results come back
 (:func:`bench.evaluate.object_metrics`).
 
+**Stability margin** (``margin=True``, ``bench run --margin``): the pool's workers also
+search each grasp's margin (:mod:`sim_eval.physics.margin`: the largest load, in multiples
+of the protocol's, each direction resists) into ``grasps.csv``'s ``margin_g`` columns and
+``summary.csv``'s ``margin_g_median`` / ``margin_auc``; off by default because it
+multiplies the judge's simulation time (``sim_eval/physics/README.md``: about 10x), and the
+columns are then empty. A run with it has another identity than one without (a resume must
+match), a run without it the identity it always had.
+
 **Inference time** (``t_inf_ms``): for each of the first ``timing_objects`` objects, after
 the batch's call, the method is called once more on that object's observations alone
 (batch 1, the same seed, :meth:`GraspMethod.timed_predict`: inside ``uncached``, so no
@@ -151,6 +159,8 @@ class RunPlan:
     ``force``: discard a different (or malformed) run found in ``out`` and start over.
     ``timing_objects``: how many objects (the first ones) get a batch-1 inference timing
     (``t_inf_ms``; 0: none).
+    ``margin``: also the stability margin of every grasp (module doc); part of the run's
+    identity when on.
     ``bootstrap``: replicates of the bootstrap-over-objects intervals added to the summary
     (:mod:`bench.bootstrap`, seeded by ``seed``; 0: none). Not part of the run's identity:
     a finished run given one gets its intervals from its tables, without simulating again.
@@ -183,6 +193,7 @@ class RunPlan:
     inference: str = "driver"
     inference_gpus: float = 1.0
     bootstrap: int = 0
+    margin: bool = False
 
     def __post_init__(self):
         if not str(self.out).strip():  # Path("") is the current folder
@@ -210,6 +221,8 @@ class RunPlan:
         b = self.bootstrap
         if isinstance(b, bool) or not isinstance(b, int) or b < 0:
             raise UsageError(f"bootstrap: expected a non-negative integer, got {b!r}")
+        if not isinstance(self.margin, bool):
+            raise UsageError(f"margin: expected True or False, got {self.margin!r}")
 
     @property
     def labels(self) -> list[str]:
@@ -223,7 +236,8 @@ class OpenRun:
     ``codes``: the objects evaluated; ``batches``: them in groups of ``batch_objects``;
     ``timed``: the codes that get a batch-1 timing; ``order``: every (label, code), the
     tables' row order; ``out``: the run folder's path; ``with_points``: whether some method
-    reads the observations' clouds (else none is sampled: gt, file: only)."""
+    reads the observations' clouds (else none is sampled: gt, file: only); ``margin``: the
+    judge also searches each grasp's stability margin."""
 
     ds: object
     proto: object
@@ -235,6 +249,7 @@ class OpenRun:
     order: list[tuple[str, str]]
     folder: RunFolder
     out: Path
+    margin: bool = False
 
 
 def _select_codes(plan: RunPlan, ds) -> list[str]:
@@ -255,6 +270,7 @@ def _select_codes(plan: RunPlan, ds) -> list[str]:
 def _open_run(plan: RunPlan, stack: contextlib.ExitStack, log) -> OpenRun:
     """Open the dataset, the protocol, the methods (failing before any work) and the run
     folder, whose identity a resumed run must match."""
+    from sim_eval.physics.margin import K_MAX, TOLERANCE
     from sim_eval.physics.protocol import get_protocol
 
     ds = open_dataset(plan.dataset)
@@ -274,10 +290,12 @@ def _open_run(plan: RunPlan, stack: contextlib.ExitStack, log) -> OpenRun:
                     protocol=proto.to_dict(), grasps_per_object=plan.grasps_per_object, seed=plan.seed,
                     observation_points=OBSERVATION_POINTS, batch_objects=plan.batch_objects,
                     timing_objects=plan.timing_objects, code=code_version())
+    if plan.margin:  # only when on: a run without it keeps the identity it always had
+        identity["margin"] = dict(k_max=K_MAX, tol=TOLERANCE)
     folder = RunFolder(plan.out, identity).open(force=plan.force)
     return OpenRun(ds=ds, proto=proto, built=built, with_points=any(b.uses_points for b in built), codes=codes,
                    batches=batches, timed=set(codes[:plan.timing_objects]), order=order, folder=folder,
-                   out=folder.out)
+                   out=folder.out, margin=plan.margin)
 
 
 def _start_manifest(plan: RunPlan, run: OpenRun) -> dict:
@@ -396,7 +414,7 @@ def _judge_and_commit(run: OpenRun, pool, label: str, parts_of: dict, t_inf: dic
         save_prediction(run.out / "predictions" / label / f"{code}.npz",
                         grasps if grasps is not None else GraspBatch.empty())
         if grasps is not None and len(grasps):
-            queued[code] = (grasps, pool.submit(objs[code], grasps, protocol=run.proto, q1=True))
+            queued[code] = (grasps, pool.submit(objs[code], grasps, protocol=run.proto, q1=True, margin=run.margin))
     for code in parts_of:
         if code not in queued:
             run.folder.commit(label, code, [], empty_object_row(label, code, t_inf.get(code)))

@@ -13,6 +13,17 @@ One row per method (:data:`SUMMARY_COLUMNS`; percentages 0-100):
 - ``delta_t`` / ``delta_r`` / ``delta_q``: per-object occupancies, averaged over the
   method's objects (an object with no grasps counts, with 0);
 - ``n_objects``: the method's object rows; ``n_grasps``: its grasp rows;
+- ``margin_g_median``: the median over the method's grasps of ``grasps.csv``'s
+  ``margin_g``, each grasp's stability margin (its smallest over the six directions, in
+  multiples of the protocol's load: :mod:`sim_eval.physics.margin`); blank unless the
+  run was made with ``bench run --margin``;
+- ``q1_auc``: the ROC AUC of Q1 against ``success_all`` over the method's grasps
+  (:func:`sim_eval.metrics.auc.roc_auc`: 1 = every held grasp has a higher Q1 than every
+  dropped one, 0.5 = no information); blank when the method's grasps are all held or all
+  dropped;
+- ``margin_auc``: the same for ``margin_g`` (blank without ``--margin``). Since ``k = 1``
+  is the hold test itself, ``margin_g >= 1`` exactly where ``success_all``: 1 whenever
+  defined, a check that the margin and the verdict agree, not a finding;
 - ``t_inf_ms``: the median over the timed objects of the method's batch-1 inference time
   (``objects.csv``'s ``t_inf_ms``; see :mod:`bench.run`); blank when none was timed.
   Wall time on the run's machine: compare it only between rows of one run.
@@ -39,16 +50,21 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from sim_eval.metrics.auc import roc_auc
 from sim_eval.metrics.penetration import eta_np, eta_tb
 
-__all__ = ["SUMMARY_COLUMNS", "METRICS", "HIGHER_IS_BETTER", "TABLE1", "POOLED_OVER", "summarise", "read_tables",
+__all__ = ["SUMMARY_COLUMNS", "METRICS", "JUDGE_COLUMNS", "HIGHER_IS_BETTER", "TABLE1", "POOLED_OVER", "summarise",
+           "read_tables",
            "summarise_run", "interval_columns", "write_summary", "summary_markdown", "write_summary_md",
            "run_title"]
 
 METRICS = ["q1", "pen_cm", "hand_depth_cm", "eta_np", "eta_tb", "success_any", "success_all", "delta_t", "delta_r",
            "delta_q"]
-SUMMARY_COLUMNS = ["method", "protocol", "n_objects", "n_grasps"] + METRICS + ["t_inf_ms"]
-HIGHER_IS_BETTER = {m: m not in ("pen_cm", "hand_depth_cm") for m in METRICS} | {"t_inf_ms": False}
+#: how the judge relates to itself and to Q1 (no band in the gate: see the module doc)
+JUDGE_COLUMNS = ["margin_g_median", "q1_auc", "margin_auc"]
+SUMMARY_COLUMNS = ["method", "protocol", "n_objects", "n_grasps"] + METRICS + JUDGE_COLUMNS + ["t_inf_ms"]
+HIGHER_IS_BETTER = ({m: m not in ("pen_cm", "hand_depth_cm") for m in METRICS} | dict.fromkeys(JUDGE_COLUMNS, True)
+                    | {"t_inf_ms": False})
 #: summary.md: (column, header, decimals), the paper's Table 1 order
 TABLE1 = [("q1", "Q1 ↑", 3), ("eta_np", "η_np (%) ↑", 1), ("eta_tb", "η_tb (%) ↑", 1),
           ("success_any", "η_success (%) ↑", 1), ("success_all", "success_all (%) ↑", 1), ("pen_cm", "Pen (cm) ↓", 3),
@@ -89,10 +105,22 @@ def summarise(grasps: pd.DataFrame, objects: pd.DataFrame, *, protocol: str,
                        success_all=np.nan)
         for k in ("delta_t", "delta_r", "delta_q"):
             row[k] = o[k].to_numpy(np.float64).mean()
+        row.update(_judge_columns(g))
         t = o["t_inf_ms"].to_numpy(np.float64) if "t_inf_ms" in o else np.array([])  # older runs lack it
         row["t_inf_ms"] = float(np.median(t[np.isfinite(t)])) if np.isfinite(t).any() else np.nan
         rows.append(row)
     return rows
+
+
+def _judge_columns(g: pd.DataFrame) -> dict:
+    """:data:`JUDGE_COLUMNS` of one method's grasp rows ``g`` (NaN where undefined; a
+    table without ``margin_g``, from before the column existed, has no margin)."""
+    held = g["success_all"].to_numpy(np.float64) > 0.5  # (N,)
+    margin = g["margin_g"].to_numpy(np.float64) if "margin_g" in g else np.full(len(g), np.nan)  # (N,)
+    finite = margin[np.isfinite(margin)]
+    return dict(margin_g_median=float(np.median(finite)) if len(finite) else np.nan,
+                q1_auc=roc_auc(g["q1"].to_numpy(np.float64), held) if len(g) else np.nan,
+                margin_auc=roc_auc(margin, held) if len(g) else np.nan)
 
 
 def read_tables(out: str | Path) -> tuple[pd.DataFrame, pd.DataFrame]:

@@ -1,6 +1,9 @@
 """The result tables of ``bench run``: column schemas and row builders (named columns).
 
-- ``grasps.csv`` (:data:`GRASP_COLUMNS`): one row per grasp.
+- ``grasps.csv`` (:data:`GRASP_COLUMNS`): one row per grasp; its last columns,
+  ``margin_g`` (the minimum over directions) and ``margin_g_<dir>``, hold the stability
+  margin (:mod:`sim_eval.physics.margin`) with ``bench run --margin``, and are empty
+  without it.
 - ``objects.csv`` (:data:`OBJECT_COLUMNS`): one row per (method, object).
 - ``summary.csv`` (:data:`bench.summary.SUMMARY_COLUMNS`): one row per method.
 
@@ -19,14 +22,17 @@ __all__ = ["GRASP_COLUMNS", "OBJECT_COLUMNS", "grasp_rows", "object_row", "empty
 GRASP_COLUMNS = (["method", "object", "scale", "grasp_index", "q1", "pen_cm", "hand_depth_cm", "success_any",
                   "success_all"]
                  + [f"held_{d}" for d in DIRECTION_NAMES] + [f"disp_m_{d}" for d in DIRECTION_NAMES]
-                 + [f"rot_deg_{d}" for d in DIRECTION_NAMES] + ["reason"])
+                 + [f"rot_deg_{d}" for d in DIRECTION_NAMES] + ["reason"]
+                 + ["margin_g"] + [f"margin_g_{d}" for d in DIRECTION_NAMES])
 OBJECT_COLUMNS = (["method", "object", "n_grasps", "q1", "pen_cm", "hand_depth_cm", "success_any", "success_all"]
                   + list(DIVERSITY_KEYS) + ["sim_seconds", "t_inf_ms"])
 
 
 def grasp_rows(method: str, code: str, scales: np.ndarray, r: dict) -> list[dict]:
-    """Rows of one object's grasps from :func:`bench.evaluate.evaluate_object`'s ``r``."""
+    """Rows of one object's grasps from :func:`bench.evaluate.evaluate_object`'s ``r``
+    (``r["margin_g"]``: ``(B, 6)``, or ``None``: empty margin cells)."""
     s_any, s_all = r["held"].any(1), r["held"].all(1)
+    margin = r.get("margin_g")
     rows = []
     for b in range(len(scales)):
         row = dict(method=method, object=code, scale=f"{scales[b]:.6g}", grasp_index=b, q1=f"{r['q1'][b]:.6f}",
@@ -36,6 +42,8 @@ def grasp_rows(method: str, code: str, scales: np.ndarray, r: dict) -> list[dict
             row[f"held_{d}"] = int(r["held"][b, i])
             row[f"disp_m_{d}"] = f"{r['displacement'][b, i]:.6f}"
             row[f"rot_deg_{d}"] = f"{r['rotation_deg'][b, i]:.3f}"
+            row[f"margin_g_{d}"] = "" if margin is None else f"{margin[b, i]:.4f}"
+        row["margin_g"] = "" if margin is None else f"{margin[b].min():.4f}"  # NaN in all six, or in none
         rows.append(row)
     return rows
 

@@ -72,6 +72,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="add 95%% bootstrap-over-objects intervals (N replicates, seeded by --seed) of success_any, "
                         "success_all, eta_np, eta_tb, q1 and delta_t to summary.csv (<metric>_lo, <metric>_hi) and "
                         "summary.md (default 0: none). On a finished run: from its tables, no simulation")
+    p.add_argument("--margin", action="store_true",
+                   help="also measure each grasp's stability margin: per direction, the largest load (in multiples "
+                        "of the protocol's, i.e. of the object's weight for dexgraspnet) it resists, by bisection in "
+                        "the simulator up to 64x, within 10%%, from the same settled state "
+                        "(sim_eval/physics/margin.py). Writes grasps.csv's margin_g (the minimum over directions) "
+                        "and margin_g_<dir>, summary.csv's margin_g_median and margin_auc; without it those columns "
+                        "are empty. Costs about 10x the judge's simulation time")
     p.add_argument("--out", type=output_path, required=True,
                    help="output folder (summary.csv, grasps.csv, objects.csv, manifest.json, journal.jsonl). "
                         "Rerunning the same command on it resumes a killed or interrupted run (finished objects "
@@ -100,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
                          force=args.force, progress=sys.stderr.isatty(), timing_objects=args.timing_objects,
                          executor=args.executor, address=args.address, inference=args.inference,
                          inference_gpus=1.0 if args.inference_gpus is None else args.inference_gpus,
-                         bootstrap=args.bootstrap)
+                         bootstrap=args.bootstrap, margin=args.margin)
     print(" | ".join(SUMMARY_COLUMNS))
     for r in rows:
         print(" | ".join(f"{r[c]:.2f}" if isinstance(r[c], float) else str(r[c]) for c in SUMMARY_COLUMNS))

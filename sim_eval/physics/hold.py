@@ -25,6 +25,8 @@ Pipeline, per call:
 4. Simulation (:mod:`sim_eval.physics.simulate`), grouped by scale so each (object,
    scale) compiles once (:class:`SceneCache`); in-process, or in a process pool
    (:class:`sim_eval.physics.pool.HoldTestPool`, which builds on this module).
+5. On request (``margin=True``), each simulated grasp's stability margin per direction
+   (:mod:`sim_eval.physics.margin`), searched from the same settled state as its hold test.
 
 State is explicit: the float64 hands live in a :class:`JudgeHands` and compiled scenes
 in a :class:`SceneCache`, both owned by the caller (pass them to reuse them across
@@ -45,13 +47,14 @@ from dgtr.grasp import GraspBatch, group_by_scale, scale_key
 from dgtr.hand.joints import clamp_joints
 from dgtr.hand.model import HandModel
 from dgtr.hand.penetration import HAND_DEPTH_POINTS, hand_in_object_depth, object_penetration, penetration_points
+from sim_eval.physics.margin import MarginSearch
 from sim_eval.physics.protocol import DIRECTION_NAMES, Protocol, get_protocol
 from sim_eval.physics.scene import HoldScene, build_scene
 from sim_eval.physics.simulate import hold_directions
 from sim_eval.physics.squeeze import pregrasp_squeeze_joints, squeeze_targets
 
 __all__ = ["HoldResult", "SceneCache", "JudgeHands", "PreparedGrasps", "prepare_grasps", "simulate_prepared",
-           "six_direction_test", "resolve_protocol", "object_key"]
+           "six_direction_test", "resolve_protocol", "resolve_margin", "object_key"]
 
 
 @dataclasses.dataclass
@@ -71,6 +74,10 @@ class HoldResult:
         protocol: the protocol as a dict. seconds: wall-clock of the whole call.
         q1: (B,) Q1 of each grasp, when the caller asked for it
             (:meth:`~sim_eval.physics.pool.HoldTestPool.run` with ``q1=True``), else None.
+        margin_g: (B, 6) stability margin per direction in multiples of the protocol's
+            load (:mod:`sim_eval.physics.margin`), when asked for (``margin=``), else None:
+            0 where not simulated (invalid, gated) or not held at the search's tolerance,
+            NaN where a budget ran out.
     """
 
     held: np.ndarray
@@ -82,6 +89,7 @@ class HoldResult:
     protocol: dict
     seconds: float = 0.0
     q1: np.ndarray | None = None
+    margin_g: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.held)
@@ -141,7 +149,9 @@ class HoldResult:
                             for f in ("held", "displacement", "rotation_deg", "reason", "penetration_m",
                                       "hand_depth_m")),
                           protocol=rs[0].protocol, seconds=sum(r.seconds for r in rs),
-                          q1=None if any(r.q1 is None for r in rs) else np.concatenate([r.q1 for r in rs]))
+                          q1=None if any(r.q1 is None for r in rs) else np.concatenate([r.q1 for r in rs]),
+                          margin_g=(None if any(r.margin_g is None for r in rs)
+                                    else np.concatenate([r.margin_g for r in rs])))
 
 
 def resolve_protocol(protocol: Protocol | str | None) -> Protocol:
@@ -152,6 +162,17 @@ def resolve_protocol(protocol: Protocol | str | None) -> Protocol:
     if not isinstance(protocol, Protocol):
         raise TypeError(f"protocol: expected a Protocol, a preset name or None, got {type(protocol).__name__}")
     return protocol
+
+
+def resolve_margin(margin: MarginSearch | bool | None) -> MarginSearch | None:
+    """``True`` -> the default :class:`MarginSearch`, ``False``/``None`` -> ``None``."""
+    if margin is None or margin is False:
+        return None
+    if margin is True:
+        return MarginSearch()
+    if not isinstance(margin, MarginSearch):
+        raise TypeError(f"margin: expected a bool or a MarginSearch, got {type(margin).__name__}")
+    return margin
 
 
 def object_key(obj) -> str:
@@ -280,22 +301,25 @@ def prepare_grasps(obj, grasps: GraspBatch, *, protocol: Protocol, hands: JudgeH
 
 
 def simulate_prepared(scene: HoldScene, prep: PreparedGrasps, index: np.ndarray, *,
-                      reference: bool = False) -> dict[str, np.ndarray]:
+                      reference: bool = False, margin: MarginSearch | None = None) -> dict[str, np.ndarray]:
     """Run :func:`hold_directions` for grasps ``index (n,)`` of ``prep`` on ``scene``;
-    returns stacked ``held (n, 6)``, ``displacement``, ``rotation_deg``, ``reason``."""
+    returns stacked ``held (n, 6)``, ``displacement``, ``rotation_deg``, ``reason`` (and
+    ``margin_g (n, 6)`` with ``margin``)."""
     rows = [hold_directions(scene, start_joints=prep.start[b], target_joints=prep.target[b],
                             R_palm_obj=prep.R_palm_obj[b], t_palm_obj=prep.t_palm_obj[b],
-                            ramp=None if prep.ramp is None else prep.ramp[b], reference=reference)
+                            ramp=None if prep.ramp is None else prep.ramp[b], reference=reference, margin=margin)
             for b in index]
     if not rows:
         return dict(held=np.zeros((0, 6), bool), displacement=np.zeros((0, 6)),
-                    rotation_deg=np.zeros((0, 6)), reason=np.zeros((0, 6), dtype=object))
+                    rotation_deg=np.zeros((0, 6)), reason=np.zeros((0, 6), dtype=object),
+                    **({} if margin is None else dict(margin_g=np.zeros((0, 6)))))
     return {k: np.stack([r[k] for r in rows]) for k in rows[0]}
 
 
 def six_direction_test(obj, grasps: GraspBatch, *, protocol: Protocol | str | None = None,
                        hands: JudgeHands | None = None, scenes: SceneCache | None = None,
-                       reference: bool = False, key: str | None = None) -> HoldResult:
+                       reference: bool = False, key: str | None = None,
+                       margin: MarginSearch | bool = False) -> HoldResult:
     """The hold test for ``grasps`` of one object (see the module doc).
 
     Args:
@@ -307,6 +331,8 @@ def six_direction_test(obj, grasps: GraspBatch, *, protocol: Protocol | str | No
             For several processes use :class:`~sim_eval.physics.pool.HoldTestPool`.
         reference: the slow reference simulation loop (tests).
         key: ``object_key(obj)``, if the caller has it (the scene cache's key).
+        margin: also the stability margin (``result.margin_g``): ``True`` for the default
+            :class:`~sim_eval.physics.margin.MarginSearch`, or one; ``False``: none.
 
     Returns:
         :class:`HoldResult` with ``B`` rows.
@@ -317,11 +343,14 @@ def six_direction_test(obj, grasps: GraspBatch, *, protocol: Protocol | str | No
     protocol = resolve_protocol(protocol)
     prep = prepare_grasps(obj, grasps, protocol=protocol, hands=hands or JudgeHands())
     result = HoldResult.from_prepared(prep, protocol)
+    search = resolve_margin(margin)
+    if search is not None:
+        result.margin_g = np.zeros((len(grasps), 6))  # not simulated: held at no load
     scenes = scenes if scenes is not None else SceneCache()
     key = key or object_key(obj)
     for scale, idx in group_by_scale(prep.scale, np.flatnonzero(prep.to_simulate)).items():
         scene = scenes.get(key, obj.scaled_pieces, scale=scale, protocol=protocol)
-        out = simulate_prepared(scene, prep, idx, reference=reference)
+        out = simulate_prepared(scene, prep, idx, reference=reference, margin=search)
         for k, v in out.items():
             getattr(result, k)[idx] = v
     result.seconds = time.perf_counter() - t0

@@ -3,6 +3,7 @@
     with HoldTestPool(workers=2) as pool:
         result = pool.run(obj, grasps, protocol="dexgraspnet")          # one object
         result = pool.run(obj, grasps, protocol="dexgraspnet", q1=True)  # and its Q1 (result.q1)
+        result = pool.run(obj, grasps, margin=True)      # and the stability margin (result.margin_g)
         results = list(pool.run_many(objects, protocol="dexgraspnet"))  # objects overlap
         handle = pool.submit(obj, grasps); ...; result = pool.collect(handle)
 
@@ -52,7 +53,9 @@ import torch
 from dgtr.grasp import GraspBatch
 from dgtr.hand.penetration import penetration_points
 from dgtr.workers import guard_worker
-from sim_eval.physics.hold import HoldResult, JudgeHands, SceneCache, object_key, resolve_protocol, six_direction_test
+from sim_eval.physics.hold import (HoldResult, JudgeHands, SceneCache, object_key, resolve_margin, resolve_protocol,
+                                   six_direction_test)
+from sim_eval.physics.margin import MarginSearch
 from sim_eval.physics.protocol import Protocol
 
 __all__ = ["HoldTestPool", "RayHoldTestPool", "PoolHandle"]
@@ -101,17 +104,20 @@ def _init_worker(parent_pid: int | None) -> None:
 
 
 def _work(key: str, payload: bytes, protocol: dict, grasps: dict, index: np.ndarray, reference: bool,
-          with_q1: bool) -> tuple[np.ndarray, dict]:
+          with_q1: bool, margin: MarginSearch | None = None) -> tuple[np.ndarray, dict]:
     """The judge on one chunk: ``grasps`` as numpy arrays (:meth:`GraspBatch` fields);
-    returns ``(index, {HoldResult field: rows, "q1": rows if with_q1})``."""
+    returns ``(index, {HoldResult field: rows, "q1": rows if with_q1, "margin_g": rows if
+    margin})``."""
     if _STATE is None:  # a Ray worker's first task (a local worker ran _init_worker)
         _init_worker(None)
     assert _STATE is not None
     obj = _STATE.object(key, payload)
     g = GraspBatch(**{k: torch.tensor(v) for k, v in grasps.items()})  # a copy: Ray's arrays are read-only
     r = six_direction_test(obj, g, protocol=Protocol.from_dict(protocol), hands=_STATE.hands, scenes=_STATE.scenes,
-                           reference=reference, key=key)
+                           reference=reference, key=key, margin=margin)
     out = {f: getattr(r, f) for f in _ROW_FIELDS}
+    if margin is not None:
+        out["margin_g"] = r.margin_g
     if with_q1:
         from dgtr.hand.model import HandModel
         from sim_eval.metrics.q1 import q1
@@ -170,13 +176,14 @@ class HoldTestPool:
             self._ex = None
 
     def run(self, obj, grasps: GraspBatch, *, protocol: Protocol | str | None = None,
-            reference: bool = False, q1: bool = False) -> HoldResult:
-        """Same contract as :func:`~sim_eval.physics.hold.six_direction_test`; with
-        ``q1`` the result's ``q1 (B,)`` holds each grasp's Q1 too."""
-        return self.collect(self.submit(obj, grasps, protocol=protocol, reference=reference, q1=q1))
+            reference: bool = False, q1: bool = False, margin: MarginSearch | bool = False) -> HoldResult:
+        """Same contract as :func:`~sim_eval.physics.hold.six_direction_test` (``margin``
+        too); with ``q1`` the result's ``q1 (B,)`` holds each grasp's Q1 too."""
+        return self.collect(self.submit(obj, grasps, protocol=protocol, reference=reference, q1=q1, margin=margin))
 
     def run_many(self, jobs: Iterable[tuple[object, GraspBatch]], *, protocol: Protocol | str | None = None,
-                 reference: bool = False, q1: bool = False, ahead: int | None = None) -> Iterator[HoldResult]:
+                 reference: bool = False, q1: bool = False, margin: MarginSearch | bool = False,
+                 ahead: int | None = None) -> Iterator[HoldResult]:
         """:meth:`run` for each ``(obj, grasps)`` of ``jobs``, yielded in order, with up to
         ``ahead`` jobs (default: ``2 * workers``) queued beyond the one being collected.
         Results equal :meth:`run`'s; a result's ``seconds`` runs from its submission to its
@@ -184,7 +191,7 @@ class HoldTestPool:
         ahead = 2 * self.workers if ahead is None else ahead
         pending: collections.deque[PoolHandle] = collections.deque()
         for obj, grasps in jobs:
-            pending.append(self.submit(obj, grasps, protocol=protocol, reference=reference, q1=q1))
+            pending.append(self.submit(obj, grasps, protocol=protocol, reference=reference, q1=q1, margin=margin))
             if len(pending) > ahead:
                 yield self.collect(pending.popleft())
         while pending:
@@ -199,7 +206,7 @@ class HoldTestPool:
         return pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
 
     def submit(self, obj, grasps: GraspBatch, *, protocol: Protocol | str | None = None,
-               reference: bool = False, q1: bool = False) -> PoolHandle:
+               reference: bool = False, q1: bool = False, margin: MarginSearch | bool = False) -> PoolHandle:
         """Queue ``grasps`` of ``obj`` (returns at once); :meth:`collect` waits for them."""
         if self._ex is None:
             raise RuntimeError("HoldTestPool: use it as a context manager (`with HoldTestPool() as pool:`)")
@@ -210,6 +217,8 @@ class HoldTestPool:
         B = len(grasps)
         result = HoldResult.empty(B, protocol)
         result.q1 = np.zeros(B) if q1 else None
+        search = resolve_margin(margin)
+        result.margin_g = None if search is None else np.zeros((B, 6))
         futures = []
         if B:
             key, pdict = object_key(obj), protocol.to_dict()
@@ -220,7 +229,7 @@ class HoldTestPool:
             for s in range(0, B, size):
                 idx = np.arange(s, min(B, s + size))
                 part = {k: v[s:s + size] for k, v in arrays.items()}
-                futures.append(self._ex.submit(_work, key, payload, pdict, part, idx, reference, q1))
+                futures.append(self._ex.submit(_work, key, payload, pdict, part, idx, reference, q1, search))
         return PoolHandle(result, futures, t0)
 
     @staticmethod

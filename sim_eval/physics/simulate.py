@@ -11,6 +11,9 @@ Phases (all state lives in ``scene.data``; nothing is recompiled):
 2. For each of the six object-frame directions: restore the settled state (one
    ``mj_setState``), apply ``load_per_kg * mass`` along the direction (rotated into the
    palm frame) at the object's centre of mass, step ``hold_steps``.
+3. Only with ``margin``: per direction, more holds like phase 2 from the same settled
+   state at ``k`` times the load, ``k`` chosen by :class:`~sim_eval.physics.margin.MarginSearch`
+   (one loop, :func:`_load_direction`, runs every hold and every probe).
 
 Failure reasons per direction: ``"slipped"`` (moved or rotated beyond the protocol's
 limits), ``"lost_contact"`` (no hand-object contact at the end, or for
@@ -37,6 +40,7 @@ import time
 import mujoco
 import numpy as np
 
+from sim_eval.physics.margin import MarginSearch
 from sim_eval.physics.protocol import DIRECTIONS
 from sim_eval.physics.scene import HoldScene
 
@@ -64,9 +68,9 @@ class _OutOfBudget(Exception):
 class _Budget:
     """One grasp's steps and wall-clock seconds (``max_steps_per_grasp``, ``max_seconds_per_grasp``)."""
 
-    def __init__(self, protocol) -> None:
-        self.steps_left = protocol.max_steps_per_grasp
-        self.deadline = time.perf_counter() + protocol.max_seconds_per_grasp
+    def __init__(self, protocol, *, factor: int = 1) -> None:
+        self.steps_left = factor * protocol.max_steps_per_grasp
+        self.deadline = time.perf_counter() + factor * protocol.max_seconds_per_grasp
 
     def step(self, m: mujoco.MjModel, d: mujoco.MjData, n: int) -> None:
         """``mj_step`` ``n`` times, or raise :class:`_OutOfBudget` (stepping nothing) if
@@ -151,7 +155,8 @@ def _empty(reason: str) -> dict[str, np.ndarray]:
 
 def hold_directions(scene: HoldScene, *, start_joints: np.ndarray, target_joints: np.ndarray,
                     R_palm_obj: np.ndarray, t_palm_obj: np.ndarray,
-                    ramp: np.ndarray | None = None, reference: bool = False) -> dict[str, np.ndarray]:
+                    ramp: np.ndarray | None = None, reference: bool = False,
+                    margin: MarginSearch | None = None) -> dict[str, np.ndarray]:
     """Settle one grasp and test the six directions (see the module doc).
 
     Args:
@@ -164,24 +169,31 @@ def hold_directions(scene: HoldScene, *, start_joints: np.ndarray, target_joints
             ``target_joints``.
         reference: the slow reference loop (one step at a time, no early exit or success);
             it keeps to the same budget.
+        margin: also search each direction's stability margin
+            (:mod:`sim_eval.physics.margin`) from the same settled state, on a budget of its
+            own (``margin.max_probes`` times the grasp's).
 
     Returns:
         dict with ``held (6,) bool``, ``displacement (6,)`` m, ``rotation_deg (6,)``,
         ``reason (6,)`` object array of str (``""`` when held), in
-        :data:`~sim_eval.physics.protocol.DIRECTIONS` order.
+        :data:`~sim_eval.physics.protocol.DIRECTIONS` order; with ``margin``, also
+        ``margin_g (6,)``: 0 where the settle was unstable, NaN where a budget ran out.
     """
     budget = _Budget(scene.protocol)
     try:
-        return _hold(scene, start_joints=start_joints, target_joints=target_joints, R_palm_obj=R_palm_obj,
-                     t_palm_obj=t_palm_obj, ramp=ramp, reference=reference, budget=budget)
+        out = _hold(scene, start_joints=start_joints, target_joints=target_joints, R_palm_obj=R_palm_obj,
+                    t_palm_obj=t_palm_obj, ramp=ramp, reference=reference, budget=budget, margin=margin)
     except _OutOfBudget:
-        return _empty("budget")
+        out = _empty("budget")
     finally:
         scene.data.xfrc_applied[:] = 0.0
+    if margin is not None and "margin_g" not in out:  # never simulated under load: not judged, or no grasp
+        out["margin_g"] = np.full(6, np.nan if out["reason"][0] == "budget" else 0.0)
+    return out
 
 
 def _hold(scene: HoldScene, *, start_joints, target_joints, R_palm_obj, t_palm_obj, ramp, reference: bool,
-          budget: _Budget) -> dict[str, np.ndarray]:
+          budget: _Budget, margin: MarginSearch | None) -> dict[str, np.ndarray]:
     """:func:`hold_directions`' body; raises :class:`_OutOfBudget` when ``budget`` is spent."""
     p = scene.protocol
     m, d = scene.model, scene.data
@@ -194,60 +206,95 @@ def _hold(scene: HoldScene, *, start_joints, target_joints, R_palm_obj, t_palm_o
     mujoco.mj_getState(m, d, state, _STATE)
     force = p.load_per_kg * scene.object_mass
     out = _empty("")
+    for k, dir_obj in enumerate(DIRECTIONS):
+        force_palm = force * (np.asarray(R_palm_obj) @ np.asarray(dir_obj))  # (3,) N
+        reason, out["displacement"][k], out["rotation_deg"][k] = _load_direction(
+            scene, state=state, force_palm=force_palm, pos0=pos0, quat0=quat0, chunk=chunk, reference=reference,
+            budget=budget)
+        out["reason"][k] = reason
+        out["held"][k] = reason == ""
+    if margin is not None:
+        out["margin_g"] = _margins(scene, margin=margin, held=out["held"], state=state, force=force,
+                                   R_palm_obj=R_palm_obj, pos0=pos0, quat0=quat0, chunk=chunk, reference=reference)
+    return out
+
+
+def _load_direction(scene: HoldScene, *, state: np.ndarray, force_palm: np.ndarray, pos0: np.ndarray,
+                    quat0: np.ndarray, chunk: int, reference: bool, budget: _Budget) -> tuple[str, float, float]:
+    """One direction of phase 2: restore the settled ``state``, apply ``force_palm (3,)`` N
+    (palm frame) at the object's centre of mass, step the hold. Returns ``(reason,
+    displacement m, rotation deg)``; reason ``""`` when held, NaNs when unstable."""
+    p = scene.protocol
+    m, d = scene.model, scene.data
     lost_steps = max(1, round(p.lost_contact_time / p.timestep))
     rest_steps = max(1, round(p.early_success_time / p.timestep))
     max_rot_rad = math.radians(p.max_rotation_deg)
     dof = scene.object_dof_adr
-    for k, dir_obj in enumerate(DIRECTIONS):
-        mujoco.mj_setState(m, d, state, _STATE)
-        d.xfrc_applied[:] = 0.0
-        d.xfrc_applied[scene.object_body, :3] = force * (np.asarray(R_palm_obj) @ np.asarray(dir_obj))
-        w0 = _warning_count(d)
-        done, untouched, at_rest = 0, 0, 0
-        reason = None
-        while done < p.hold_steps:
-            n = min(chunk, p.hold_steps - done)
-            budget.step(m, d, n)
-            done += n
-            if not _finite(d) or _warning_count(d) != w0:
-                reason = "unstable"
-                break
-            if reference:
-                continue
-            pos, quat = _pose(scene)
-            disp, rot = float(np.linalg.norm(pos - pos0)), rotation_angle_deg(quat, quat0)
-            moved = disp > p.max_displacement or rot > p.max_rotation_deg
-            touching = _touching(scene)
-            untouched = 0 if touching else untouched + n
-            if p.early_exit and moved:
-                reason = "slipped"
-                break
-            if p.early_exit and p.require_contact and untouched >= lost_steps:
-                reason = "lost_contact"
-                break
-            v, left = d.qvel, (p.hold_steps - done) * p.timestep
-            projected_ok = (disp + left * np.linalg.norm(v[dof:dof + 3])
-                            < p.early_success_margin * p.max_displacement
-                            and math.radians(rot) + left * np.linalg.norm(v[dof + 3:dof + 6])
-                            < p.early_success_margin * max_rot_rad)
-            at_rest = at_rest + n if (projected_ok and touching) else 0
-            if p.early_success and at_rest >= rest_steps:
-                break
+    mujoco.mj_setState(m, d, state, _STATE)
+    d.xfrc_applied[:] = 0.0
+    d.xfrc_applied[scene.object_body, :3] = force_palm
+    w0 = _warning_count(d)
+    done, untouched, at_rest = 0, 0, 0
+    reason = None
+    while done < p.hold_steps:
+        n = min(chunk, p.hold_steps - done)
+        budget.step(m, d, n)
+        done += n
+        if not _finite(d) or _warning_count(d) != w0:
+            reason = "unstable"
+            break
+        if reference:
+            continue
         pos, quat = _pose(scene)
-        out["displacement"][k] = np.linalg.norm(pos - pos0)
-        out["rotation_deg"][k] = rotation_angle_deg(quat, quat0)
-        if reason is None:
-            if out["displacement"][k] > p.max_displacement or out["rotation_deg"][k] > p.max_rotation_deg:
-                reason = "slipped"
-            elif p.require_contact and not _touching(scene):
-                reason = "lost_contact"
-            else:
-                reason = ""
-        if reason == "unstable":
-            out["displacement"][k] = out["rotation_deg"][k] = np.nan
-        out["reason"][k] = reason
-        out["held"][k] = reason == ""
-    return out
+        disp, rot = float(np.linalg.norm(pos - pos0)), rotation_angle_deg(quat, quat0)
+        moved = disp > p.max_displacement or rot > p.max_rotation_deg
+        touching = _touching(scene)
+        untouched = 0 if touching else untouched + n
+        if p.early_exit and moved:
+            reason = "slipped"
+            break
+        if p.early_exit and p.require_contact and untouched >= lost_steps:
+            reason = "lost_contact"
+            break
+        v, left = d.qvel, (p.hold_steps - done) * p.timestep
+        projected_ok = (disp + left * np.linalg.norm(v[dof:dof + 3])
+                        < p.early_success_margin * p.max_displacement
+                        and math.radians(rot) + left * np.linalg.norm(v[dof + 3:dof + 6])
+                        < p.early_success_margin * max_rot_rad)
+        at_rest = at_rest + n if (projected_ok and touching) else 0
+        if p.early_success and at_rest >= rest_steps:
+            break
+    pos, quat = _pose(scene)
+    disp, rot = float(np.linalg.norm(pos - pos0)), rotation_angle_deg(quat, quat0)
+    if reason is None:
+        if disp > p.max_displacement or rot > p.max_rotation_deg:
+            reason = "slipped"
+        elif p.require_contact and not _touching(scene):
+            reason = "lost_contact"
+        else:
+            reason = ""
+    if reason == "unstable":
+        disp = rot = math.nan
+    return reason, disp, rot
+
+
+def _margins(scene: HoldScene, *, margin: MarginSearch, held: np.ndarray, state: np.ndarray, force: float,
+             R_palm_obj: np.ndarray, pos0: np.ndarray, quat0: np.ndarray, chunk: int,
+             reference: bool) -> np.ndarray:
+    """The stability margin per direction, ``(6,)`` in multiples of the protocol's load
+    (:mod:`sim_eval.physics.margin`): each probe is :func:`_load_direction` at ``k`` times the
+    load from the same settled ``state``; ``held (6,)`` is the k = 1 probe already run.
+    NaN in all six when the probes' own budget runs out."""
+    budget = _Budget(scene.protocol, factor=margin.max_probes)
+    R = np.asarray(R_palm_obj)
+    try:
+        return np.array([margin.search(
+            lambda k, d=np.asarray(dir_obj): _load_direction(
+                scene, state=state, force_palm=k * force * (R @ d), pos0=pos0, quat0=quat0, chunk=chunk,
+                reference=reference, budget=budget)[0] == "",
+            held_at_1=bool(held[i])) for i, dir_obj in enumerate(DIRECTIONS)])
+    except _OutOfBudget:
+        return np.full(6, np.nan)
 
 
 def hold_directions_reference(scene: HoldScene, **kw) -> dict[str, np.ndarray]:
