@@ -31,6 +31,14 @@ class TrainSettings(TrainerSettings):
     ``aux_loss``: every decoder layer's output gets the losses (DETR; the paper), else
     only the last. ``chamfer_points``: hand surface points of the chamfer loss (the
     paper: 1,024; the loss's cost grows with their square).
+
+    Ablations (``bench experiment dsmt``, ``lambda-pen``): ``static_matching = false``
+    makes SMW and SMPT match dynamically too (DSMT without static matching; with
+    ``dmt_steps = smw_steps = 0``, a single stage trained with the penetration loss from
+    the first step: no DSMT at all). ``pen_ramp_steps``: the object-penetration weight
+    rises linearly from ``object_penetration / pen_ramp_steps`` to ``object_penetration``
+    over SMPT's first ``pen_ramp_steps`` steps (0: the full weight from SMPT's first
+    step); validation always uses the full weight.
     """
 
     weight_decay: float = 5e-6
@@ -41,6 +49,8 @@ class TrainSettings(TrainerSettings):
     so3_augment: bool = False
     aux_loss: bool = True
     chamfer_points: int = 1024
+    static_matching: bool = True
+    pen_ramp_steps: int = 0
 
     @property
     def total_steps(self) -> int:

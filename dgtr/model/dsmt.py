@@ -56,9 +56,10 @@ class DSMT(DGTRSections, Recipe):
 
     def stages(self, config) -> tuple[Stage, ...]:
         t = config.train
+        late = "static" if t.static_matching else "dynamic"  # static_matching = false: an ablation
         return (Stage("dmt", t.dmt_steps, dict(matching="dynamic")),
-                Stage("smw", t.smw_steps, dict(matching="static")),
-                Stage("smpt", t.smpt_steps, dict(matching="static")))
+                Stage("smw", t.smw_steps, dict(matching=late)),
+                Stage("smpt", t.smpt_steps, dict(matching=late)))
 
     def n_points(self, config) -> int:
         return config.train.n_points
@@ -122,8 +123,21 @@ class DSMT(DGTRSections, Recipe):
         indices = None
         if step is not None and stage.options.get("matching") == "static":
             indices = [tuple(t.to(trainer.device) for t in trainer.matching[i]) for i in items[share]]
-        losses = trainer.criteria[stage.name](outputs, targets, indices=indices)
+        crit = trainer.criteria[stage.name]
+        if stage.name == "smpt":
+            crit.weights["object_penetration"] = trainer.cfg.loss.object_penetration * self.pen_ramp(trainer.cfg, step)
+        losses = crit(outputs, targets, indices=indices)
         return losses, float(sum(len(i) for i, _ in losses["indices"]))
+
+    @staticmethod
+    def pen_ramp(config, step: int | None) -> float:
+        """The factor of the object-penetration weight at training step ``step`` of SMPT
+        (``train.pen_ramp_steps``: linear from ``1 / pen_ramp_steps`` to 1; ``None``, a
+        validation step: 1)."""
+        t = config.train
+        if step is None or not t.pen_ramp_steps:
+            return 1.0
+        return min(1.0, (step - t.dmt_steps - t.smw_steps + 1) / t.pen_ramp_steps)
 
     @torch.no_grad()
     def record_matching(self, trainer) -> None:
