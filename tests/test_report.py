@@ -20,21 +20,11 @@ import pandas as pd
 import pytest
 
 from bench.report.data import load_runs, outcome_counts
-from bench.report.roc import roc_auc, roc_curve
+from sim_eval.metrics.auc import roc_auc, roc_curve
 from dgtr.errors import DataError, UsageError
 
 ROOT = Path(__file__).resolve().parents[1]
 RUN = ROOT / "results" / "reference" / "ci"
-
-
-def test_roc_auc_known_cases():
-    y = np.array([0, 0, 1, 1])
-    assert roc_auc([0.1, 0.2, 0.8, 0.9], y) == 1.0
-    assert roc_auc([0.9, 0.8, 0.2, 0.1], y) == 0.0
-    assert roc_auc([0.5, 0.5, 0.5, 0.5], y) == 0.5
-    assert roc_auc([0.1, 0.6, 0.6, 0.9], y) == pytest.approx(0.875)  # one tie across the classes
-    assert np.isnan(roc_auc([0.1, 0.2], [1, 1]))  # one class: undefined
-    assert roc_auc([np.nan, 0.1, 0.9], [1, 0, 1]) == 1.0  # non-finite scores are left out
 
 
 def test_roc_curve_area_is_the_auc():

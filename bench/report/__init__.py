@@ -11,7 +11,8 @@ folders' own tables (``summary.csv``, ``grasps.csv``, ``objects.csv``, ``manifes
    method (per object, faint);
 3. success per gravity direction, per method;
 4. Q1 (and the stability margin, when the run computed it) against simulated success:
-   the ROC curve and its AUC per method (:mod:`bench.report.roc`);
+   the ROC curve and its AUC per method (:mod:`sim_eval.metrics.auc`), over all grasps
+   and over the simulated ones;
 5. why grasps failed: each method's grasps by outcome (held 6/6, held in some, and the
    judge's reason for the rest);
 6. a gallery of single grasps (:func:`bench.render.render_grid`), when the run's

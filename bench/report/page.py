@@ -127,7 +127,9 @@ def build_report(run_dirs, out: str | Path, *, gallery: bool = True, gallery_obj
             _figure(plots.direction_bars(runs), "% of each method's grasps held with gravity along each axis"),
             "<h2>Q1 and physics</h2>",
             "<p>Over all grasps, a grasp stopped at the penetration gate has Q1 = 0 and fails, which "
-            "makes Q1 look predictive; the simulated-only curves leave those grasps out.</p>", *(rocs or ["<p>No method has both held and failed grasps with a score.</p>"]),
+            "makes Q1 look predictive; the simulated-only curves leave those grasps out. The stability margin's "
+            "AUC (runs made with <code>bench run --margin</code>) is 1 by construction: a direction's margin is "
+            "at least 1 g exactly when it held.</p>", *(rocs or ["<p>No method has both held and failed grasps with a score.</p>"]),
             "<h2>Why grasps failed</h2>",
             _figure(plots.failure_bars(runs), "each method's grasps by outcome; failures by the judge's reason")]
     if gallery:

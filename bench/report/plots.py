@@ -3,7 +3,7 @@
 Every function takes the loaded runs (:func:`bench.report.data.load_runs`) and draws one
 figure over all their methods; a method keeps one colour in every figure
 (:func:`method_colours`). Nothing here computes a metric that the tables do not hold,
-except the ROC curves (:mod:`bench.report.roc`), which come from ``grasps.csv``.
+except the ROC curves (:mod:`sim_eval.metrics.auc`), which come from ``grasps.csv``.
 """
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import io
 import numpy as np
 
 from bench.report.data import OUTCOME_ORDER, RunTables, direction_success, outcome_counts
-from bench.report.roc import roc_auc, roc_curve
+from sim_eval.metrics.auc import roc_auc, roc_curve
 from sim_eval.physics.protocol import DIRECTION_NAMES
 
 __all__ = ["method_colours", "quality_diversity", "direction_bars", "roc_figure", "failure_bars", "SCORES"]

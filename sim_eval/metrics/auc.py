@@ -12,13 +12,13 @@ order is reversed. Written from the definition:
 
 with ``R_pos`` the sum of the positives' ranks among all scores (ties get their average
 rank), which equals the fraction of (positive, negative) pairs ordered right, a tie
-counting 1/2.
+counting 1/2; it is the area under :func:`roc_curve`'s points.
 """
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["roc_auc", "average_ranks"]
+__all__ = ["roc_auc", "roc_curve", "average_ranks"]
 
 
 def average_ranks(x: np.ndarray) -> np.ndarray:
@@ -57,3 +57,22 @@ def roc_auc(scores, labels) -> float:
         return np.nan  # one object: rows holding it compare equal
     r_pos = average_ranks(s)[y].sum()
     return float((r_pos - n_pos * (n_pos + 1) / 2) / (n_pos * n_neg))
+
+
+def roc_curve(scores, labels) -> tuple[np.ndarray, np.ndarray]:
+    """``(fpr (K,), tpr (K,))`` from (0, 0) to (1, 1): one point per distinct threshold of
+    ``scores (N,)`` (``score >= threshold`` predicts positive, tied scores step together),
+    pairs with a non-finite score left out; empty arrays when a class is missing."""
+    s = np.asarray(scores, dtype=np.float64).reshape(-1)
+    y = np.asarray(labels).reshape(-1).astype(bool)
+    if len(s) != len(y):
+        raise ValueError(f"scores, labels: expected the same length, got {len(s)} and {len(y)}")
+    keep = np.isfinite(s)
+    s, y = s[keep], y[keep]
+    n_pos, n_neg = int(y.sum()), int((~y).sum())
+    if n_pos == 0 or n_neg == 0:
+        return np.zeros(0), np.zeros(0)
+    order = np.argsort(-s, kind="mergesort")
+    s, y = s[order], y[order]
+    last = np.r_[np.flatnonzero(np.diff(s) != 0), len(s) - 1]  # the last index of each run of ties
+    return np.r_[0.0, np.cumsum(~y)[last] / n_neg], np.r_[0.0, np.cumsum(y)[last] / n_pos]
