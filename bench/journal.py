@@ -38,13 +38,17 @@ from typing import Any, Iterable
 
 from dgtr.errors import DataError, UsageError
 
-__all__ = ["RunFolder", "atomic_write_text", "RUN_FILES", "RUN_DIRS"]
+__all__ = ["RunFolder", "atomic_write_text", "RUN_FILES", "RUN_DIRS", "DERIVED"]
 
 MANIFEST, JOURNAL = "manifest.json", "journal.jsonl"
 RUN_FILES = (MANIFEST, JOURNAL, "grasps.csv", "grasps.parquet", "objects.csv", "summary.md", "summary.csv")
 #: folders a run owns: each method's scored grasps, ``predictions/<label>/<code>.npz``
 #: (:func:`baselines.predictions.save_prediction`), written before the object is committed
 RUN_DIRS = ("predictions",)
+#: what other commands derive from a finished run and write into its folder by default
+#: (``bench render``'s ``pictures/``, ``bench report``'s ``report.html``): they describe
+#: the run, so ``--force`` deletes them with it
+DERIVED = ("pictures", "report.html")
 
 
 def atomic_write_text(path: Path, text: str) -> None:
@@ -127,14 +131,18 @@ class RunFolder:
         return self
 
     def _clear(self, present: set[str]) -> "RunFolder":
-        foreign = sorted(present - set(RUN_FILES) - set(RUN_DIRS))
+        foreign = sorted(present - set(RUN_FILES) - set(RUN_DIRS) - set(DERIVED) - {".report.html.tmp"})
         if foreign:
             raise UsageError(f"--out {self.out}: --force would delete a run, but the folder also holds "
                              f"{', '.join(foreign[:3])}; choose another --out")
         for name in RUN_FILES:
             (self.out / name).unlink(missing_ok=True)
-        for name in RUN_DIRS:
-            shutil.rmtree(self.out / name, ignore_errors=True)
+        for name in RUN_DIRS + DERIVED:
+            path = self.out / name
+            if path.is_dir():
+                shutil.rmtree(path, ignore_errors=True)
+            else:
+                path.unlink(missing_ok=True)
         self.done, self.finished = {}, False
         return self
 

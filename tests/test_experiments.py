@@ -32,11 +32,16 @@ def test_every_packaged_experiment_parses():
 
 
 def test_no_experiment_chooses_on_the_test_split():
-    """Validation runs (the ones that choose) name a training split, never mini:test."""
+    """Every run that selects objects from a split names a training split's dataset, so
+    ``--dataset`` cannot move it (the loader refuses the rest: the bad-file cases below);
+    and every packaged experiment's choosing runs are such runs."""
     for name in NAMES:
-        for run in load_experiment(name).runs:
+        exp = load_experiment(name)
+        moved = exp.resolved(quick=False, dataset="mini:train")
+        for run, run2 in zip(exp.runs, moved.runs):
+            if run.split_of or (run.objects or "").startswith("@"):
+                assert run.dataset and not run.dataset.endswith(":test") and run2.dataset == run.dataset
             if run.name in ("val", "select"):
-                assert (run.dataset or "mini:test") != "mini:test", (name, run.name)
                 assert run.split_of or (run.objects and "val" in run.objects), (name, run.name)
 
 
@@ -75,6 +80,13 @@ method = "gt"
     (GOOD + '[trainings.t]\nmethod = "gt"\n', "[trainings.t]: method: method 'gt' has no training recipe"),
     (GOOD + '[[expect]]\nmetric = "success_any"\nbetter = "test/a"\nworse = "test/b"\n', "'test/b' is not a row"),
     (GOOD + '[quick]\nmax_objets = 1\n', "[quick]: unknown key(s) ['max_objets']"),
+    # nothing is chosen on, or trained on, a test split
+    (GOOD + '[runs.pick]\nobjects = "@dgtr/model/weights/dgtr_mini/split.json:val"\n[runs.pick.rows.b]\n'
+     'method = "gt"\n', "must name its dataset"),
+    (GOOD + '[runs.pick]\ndataset = "mini:test"\nobjects = "@dgtr/model/weights/dgtr_mini/split.json:val"\n'
+     '[runs.pick.rows.b]\nmethod = "gt"\n', "a selection run may not be on a test split"),
+    (GOOD + '[trainings.t]\nmethod = "dgtr"\nset = [\'train.dataset="mini:test"\']\n[runs.v]\n'
+     'dataset = "mini:train"\nsplit_of = "t"\n[runs.v.rows.c]\nmethod = "gt"\n', "a test split"),
 ])
 def test_a_bad_file_is_refused_naming_the_file_and_key(tmp_path, text, message):
     (tmp_path / "good.toml").write_text(GOOD)

@@ -42,7 +42,7 @@ def test_outcome_counts():
         [[1] * 6, [1, 0, 1, 1, 1, 1], [0] * 6, [0] * 6, [0] * 6]).T)}
     g = pd.DataFrame(held | {"reason": ["", "slipped", "slipped", "penetration", np.nan]})
     c = outcome_counts(g)
-    assert (c["held 6/6"], c["held in some"], c["slipped"], c["penetration"]) == (1, 1, 2, 1)
+    assert (c["held 6/6"], c["held in some"], c["slipped"], c["penetration"], c["unknown"]) == (1, 1, 1, 1, 1)
     assert sum(c.values()) == len(g)
 
 
@@ -98,12 +98,13 @@ def test_report_page_holds_every_section_offline(report_page):
         assert min(a.shape[:2]) > 64 and a.std() > 5  # drawn, not blank
     # the table's AUC is the one of grasps.csv (gt on the simulated grasps, an independent recomputation)
     g = pd.read_csv(RUN / "grasps.csv", keep_default_na=False)
-    g = g[(g["method"] == "gt") & ~g["reason"].isin(["penetration", "invalid_input"])]
+    g = g[(g["method"] == "gt") & ~g["reason"].isin(["penetration", "invalid_input", "budget"])]
     ranks = pd.Series(g["q1"].to_numpy()).rank().to_numpy()
     pos = g["success_all"].to_numpy() == 1
     auc = (ranks[pos].sum() - pos.sum() * (pos.sum() + 1) / 2) / (pos.sum() * (~pos).sum())
-    row = re.search(r"<tr><td>gt</td>(.*?)</tr>", page).group(1)
-    assert re.findall(r'<td class="n">([^<]*)</td>', row)[-1] == f"{auc:.2f}"
+    header = re.findall(r"<th>([^<]*)</th>", re.search(r"<tr><th>method</th>.*?</tr>", page).group(0))
+    row = re.findall(r"<td[^>]*>([^<]*)</td>", re.search(r"<tr><td>gt</td>.*?</tr>", page).group(0))
+    assert row[header.index("AUC of Q1 (simulated) ↑")] == f"{auc:.2f}"
 
 
 def test_report_without_gallery(tmp_path):

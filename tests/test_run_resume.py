@@ -200,6 +200,25 @@ def test_journal_cut_mid_line_is_dropped_and_edits_are_refused(tmp_path):
         RunFolder(out, dict(a=2)).open()
 
 
+def test_force_also_clears_what_render_and_report_derived(tmp_path):
+    """`bench render`'s pictures/ and `bench report`'s report.html, written into a run folder
+    by default, describe that run: --force deletes them with it (anything else still blocks)."""
+    out = tmp_path / "run"
+    folder = RunFolder(out, dict(a=1)).open()
+    folder.write_manifest({})
+    folder.close()
+    (out / "pictures").mkdir()
+    (out / "pictures" / "dgtr_x.png").write_bytes(b"png")
+    (out / "report.html").write_text("<html>")
+    again = RunFolder(out, dict(a=2)).open(force=True)
+    assert not (out / "pictures").exists() and not (out / "report.html").exists()
+    again.write_manifest({})
+    again.close()
+    (out / "notes.txt").write_text("mine")
+    with pytest.raises(UsageError, match="also holds notes.txt"):
+        RunFolder(out, dict(a=3)).open(force=True)
+
+
 @pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs Linux /proc")
 def test_unwritable_out_even_for_root(fx, capsys):
     for out, needle in (("/proc/self", "not writable"), ("/proc/no-such-dir/run", "/proc/no-such-dir")):

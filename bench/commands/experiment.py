@@ -33,6 +33,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "a finished one is reused, an unfinished one resumed")
     p.add_argument("--workers", type=positive_int, default=None,
                    help="simulation processes of each bench run (default: all cores)")
+    p.add_argument("--force", action="store_true",
+                   help="start over a run folder that holds another run (bench run --force): a run's identity "
+                        "includes the commit, so a finished run is reused only by the same code")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -50,9 +53,9 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or Path("results/experiments") / (exp.name + ("-quick" if args.quick else ""))
     args._resume_hint = f"trainings are kept in {args.cache}, finished runs in {out}/runs; rerun the same command"
     table = run_experiment(exp, out=out, cache=args.cache, workers=args.workers,
-                           use_folders=default_out and not args.quick, progress=sys.stderr.isatty(),
+                           use_folders=default_out and not args.quick and args.dataset is None, progress=sys.stderr.isatty(),
                            log=lambda line: print(line, file=sys.stderr, flush=True), quick=args.quick,
-                           command=_command(args))
+                           command=_command(args), force=args.force)
     print(table.read_text())
     print(f"wrote {table}, {table.with_suffix('.csv')}")
     return 0
@@ -71,4 +74,6 @@ def _command(args: argparse.Namespace) -> str:
         parts += ["--cache", str(args.cache)]
     if args.workers:
         parts += ["--workers", str(args.workers)]
+    if args.force:
+        parts.append("--force")
     return " ".join(parts)

@@ -150,10 +150,12 @@ def run_folders(exp: Experiment, out: Path, *, use_folders: bool) -> dict[tuple[
 
 def run_experiment(exp: Experiment, *, out: Path, cache: Path, workers: int | None = None, use_folders: bool = False,
                    progress: bool = False, log: Callable[[str], None] = print, quick: bool = False,
-                   command: str | None = None) -> Path:
+                   command: str | None = None, force: bool = False) -> Path:
     """Train, run and tabulate ``exp`` (resolved: :meth:`Experiment.resolved`); returns
     ``out/table.md``. ``use_folders``: runs with a full-form ``folder`` write there.
-    ``command``: what the table says made it (default: this process's arguments)."""
+    ``command``: what the table says made it (default: this process's arguments).
+    ``force``: a run folder holding another run (e.g. one made at another commit: a run's
+    identity includes the code version) is started over, as ``bench run --force``."""
     from bench.experiment.table import check_expectations, table_rows, write_table
     from bench.run import run_benchmark
     from dgtr.provenance import git_commit
@@ -173,7 +175,7 @@ def run_experiment(exp: Experiment, *, out: Path, cache: Path, workers: int | No
                           protocol_overrides=dict(run.protocol_set) or None,
                           grasps_per_object=run.grasps_per_object, max_objects=run.max_objects, objects=objects,
                           seed=seed, workers=workers, progress=progress, timing_objects=run.timing_objects,
-                          bootstrap=run.bootstrap, log=log)
+                          bootstrap=run.bootstrap, log=log, force=force)
             if run.leaderboard:
                 from bench.leaderboard import leaderboard, write_leaderboard
 

@@ -238,6 +238,36 @@ def _strings(d: dict, key: str, where: str) -> tuple[str, ...]:
     return tuple(v)
 
 
+def _is_test_split(dataset: str) -> bool:
+    """``"mini:test"`` (or any ``<dataset>:test``): the split nothing may be chosen on."""
+    return dataset.strip().rsplit(":", 1)[-1] == "test"
+
+
+def _no_test_selection(r: dict, rw: str) -> None:
+    """A run that picks its objects from a split file or a training's validation objects
+    is where something is chosen: it must name its own dataset (so ``--dataset`` cannot
+    re-point it), and that dataset may not be a test split."""
+    selects = r.get("split_of") is not None or str(r.get("objects", "")).startswith("@")
+    if not selects:
+        return
+    dataset = r.get("dataset")
+    if not isinstance(dataset, str):
+        raise UsageError(f"{rw}: a run that takes its objects from a split (objects = '@...' or split_of) must "
+                         "name its dataset (the one the split belongs to)")
+    if _is_test_split(dataset):
+        raise UsageError(f"{rw}: dataset {dataset!r}: a selection run may not be on a test split")
+
+
+def _no_test_training(t: "Training", tw: str) -> None:
+    """No training may see a test split."""
+    from bench.experiment.runner import training_config
+
+    _, cfg = training_config(t)
+    dataset = getattr(cfg.train, "dataset", None)
+    if isinstance(dataset, str) and _is_test_split(dataset):
+        raise UsageError(f"{tw}: trains on {dataset!r}, a test split")
+
+
 def _experiment(doc: dict, path: Path) -> Experiment:
     from bench.summary import SUMMARY_COLUMNS
     from dgtr.learning.method import MethodUsageError
@@ -265,6 +295,7 @@ def _experiment(doc: dict, path: Path) -> Experiment:
         if config is not None and not project_path(config).is_file():
             raise UsageError(f"{tw}: config {config!r}: no such file (relative paths are read from {PROJECT_ROOT})")
         trainings[name] = Training(name, method, config, _strings(t, "set", tw))
+        _no_test_training(trainings[name], tw)
     runs = []
     methods = set(available_methods())
     for rname, r in _typed(doc, "runs", dict, w, {}).items():
@@ -277,6 +308,7 @@ def _experiment(doc: dict, path: Path) -> Experiment:
             raise UsageError(f"{rw}: split_of {split_of!r}: no such training ({', '.join(trainings) or 'none'})")
         if split_of is not None and "objects" in r:
             raise UsageError(f"{rw}: give objects or split_of, not both")
+        _no_test_selection(r, rw)
         rows = []
         for label, row in _typed(r, "rows", dict, rw, {}).items():
             ww = f"{w}: [runs.{rname}.rows.{label}]"

@@ -15,8 +15,9 @@ folders' own tables (``summary.csv``, ``grasps.csv``, ``objects.csv``, ``manifes
    and over the simulated ones;
 5. why grasps failed: each method's grasps by outcome (held 6/6, held in some, and the
    judge's reason for the rest);
-6. a gallery of single grasps (:func:`bench.render.render_grid`), when the run's
-   predictions and objects can be found (``--no-gallery`` leaves it out).
+6. a gallery of single grasps (:func:`bench.render.render_grid`); where a run's
+   predictions or objects cannot be found, the page says so in the gallery's place
+   (``--no-gallery`` leaves it out).
 
 :mod:`bench.report.data` reads the runs, :mod:`bench.report.plots` draws the figures,
 :mod:`bench.report.page` writes the HTML; the command line is :mod:`bench.commands.report`.

@@ -97,13 +97,13 @@ def direction_success(grasps: pd.DataFrame) -> np.ndarray:
 def outcome_counts(grasps: pd.DataFrame) -> dict[str, int]:
     """Each of :data:`OUTCOME_ORDER` -> how many grasps had it: held in all six directions,
     held in some, else the judge's reason (``grasps.csv``'s ``reason``). A reason not in
-    the list is counted under its own name, after them."""
+    the list (or none: ``"unknown"``) is counted under its own name, after them."""
     held = grasps[[f"held_{d}" for d in DIRECTION_NAMES]].to_numpy(np.int64).sum(1) if len(grasps) else np.zeros(0)
     reason = grasps["reason"].fillna("").astype(str).to_numpy() if len(grasps) else np.zeros(0, str)
     counts = dict.fromkeys(OUTCOME_ORDER, 0)
     counts["held 6/6"] = int((held == len(DIRECTION_NAMES)).sum())
     counts["held in some"] = int(((held > 0) & (held < len(DIRECTION_NAMES))).sum())
     for r in reason[held == 0]:
-        r = r or "slipped"
+        r = r or "unknown"  # a grasp held nowhere always has a reason; count one without apart
         counts[r] = counts.get(r, 0) + 1
     return counts

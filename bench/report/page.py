@@ -48,6 +48,8 @@ def _figure(png: bytes, caption: str) -> str:
 
 
 def _cell(v, nd: int) -> str:
+    if v is None:
+        return "-"
     try:
         x = float(v)
     except (TypeError, ValueError):
@@ -83,6 +85,7 @@ def _meta(run: RunTables) -> str:
 def _gallery(runs: list[RunTables], *, objects: int, per_object: int, size: int, backend: str,
              methods: list[str] | None, log: Callable[[str], None]) -> str:
     from bench.render import render_grid
+    from dgtr.errors import DataError
 
     parts = []
     for r in runs:
@@ -92,7 +95,14 @@ def _gallery(runs: list[RunTables], *, objects: int, per_object: int, size: int,
             codes = list(dict.fromkeys(r.grasps.loc[r.grasps["method"] == label, "object"]))[:objects]
             for code in codes:
                 log(f"gallery: {r.keys[label]} on {code}")
-                grid = render_grid(r.path, method=label, code=code, per_object=per_object, size=size, backend=backend)
+                try:
+                    grid = render_grid(r.path, method=label, code=code, per_object=per_object, size=size,
+                                       backend=backend)
+                except DataError as e:  # no predictions or no dataset beside this run: said on the page
+                    log(f"gallery: {r.keys[label]} on {code} skipped: {e}")
+                    parts.append(f"<p>Gallery of {html.escape(r.keys[label])} on {html.escape(code)} skipped: "
+                                 f"{html.escape(str(e))}</p>")
+                    continue
                 parts.append(f"<h3>{html.escape(r.keys[label])}: {html.escape(code)}</h3>"
                              + _img(png_of_array(grid), f"{r.keys[label]} grasps on {code}"))
     return "".join(parts)

@@ -11,6 +11,7 @@ import io
 
 import numpy as np
 
+from bench.render.outcome import COLOURS
 from bench.report.data import OUTCOME_ORDER, RunTables, direction_success, outcome_counts
 from sim_eval.metrics.auc import roc_auc, roc_curve
 from sim_eval.physics.protocol import DIRECTION_NAMES
@@ -19,9 +20,11 @@ __all__ = ["method_colours", "quality_diversity", "direction_bars", "roc_figure"
 
 #: scores whose ROC against success_all the report draws: (grasps.csv column, label)
 SCORES = (("q1", "Q1"), ("margin_g", "stability margin"))
-_OUTCOME_COLOURS = {"held 6/6": "#1a9850", "held in some": "#a6d96a", "slipped": "#d73027",
-                    "lost_contact": "#fc8d59", "penetration": "#7b3294", "unstable": "#4575b4",
-                    "invalid_input": "#636363", "budget": "#bdbdbd"}
+#: the gallery's tile colours (:data:`bench.render.outcome.COLOURS`), the held-nowhere
+#: reasons in shades of its red
+_OUTCOME_COLOURS = {"held 6/6": COLOURS["held"], "held in some": COLOURS["some"], "slipped": COLOURS["none"],
+                    "lost_contact": "#fc8d59", "unstable": "#fdae61", "penetration": COLOURS["penetration"],
+                    "invalid_input": COLOURS["invalid_input"], "budget": COLOURS["budget"]}
 
 
 def _pyplot():
@@ -103,7 +106,7 @@ def direction_bars(runs: list[RunTables]) -> bytes:
 
 
 #: grasps the judge did not simulate (their Q1 is 0 by definition, their success 0)
-NOT_SIMULATED = ("penetration", "invalid_input")
+NOT_SIMULATED = ("penetration", "invalid_input", "budget")
 
 
 def roc_figure(runs: list[RunTables], column: str, name: str, *,
