@@ -20,7 +20,9 @@ One row per method (:data:`SUMMARY_COLUMNS`; percentages 0-100):
 - ``q1_auc``: the ROC AUC of Q1 against ``success_all`` over the method's grasps
   (:func:`sim_eval.metrics.auc.roc_auc`: 1 = every held grasp has a higher Q1 than every
   dropped one, 0.5 = no information); blank when the method's grasps are all held or all
-  dropped;
+  dropped. Every grasp counts, those stopped at the penetration gate too (their Q1 is 0
+  and they fail), which flatters Q1; ``bench report`` also shows the AUC over the
+  simulated grasps only;
 - ``margin_auc``: the same for ``margin_g`` (blank without ``--margin``). Since ``k = 1``
   is the hold test itself, ``margin_g >= 1`` exactly where ``success_all``: 1 whenever
   defined, a check that the margin and the verdict agree, not a finding;
