@@ -7,33 +7,40 @@ import platform
 import subprocess
 from pathlib import Path
 
-__all__ = ["git_commit", "code_version", "package_versions", "hardware", "revision_worktree", "run_in_tree"]
+__all__ = ["CODE_PATHS", "git_commit", "code_version", "package_versions", "hardware", "revision_worktree", "run_in_tree"]
 
 _PACKAGES = ("torch", "mujoco", "numpy", "scipy", "trimesh", "pytorch_kinematics", "dgtr-bench")
 
 
-def git_commit() -> str:
-    """HEAD's hash, with ``-dirty`` when tracked files have uncommitted changes; ``unknown``
-    outside a git checkout."""
+#: what counts as the code: every tracked file but the results (a run writing into a
+#: tracked results folder must not change its own code version, or it could never resume)
+CODE_PATHS = (":(top)", ":(top,exclude)results")
+
+
+def git_commit(*, cwd: Path | None = None) -> str:
+    """HEAD's hash, with ``-dirty`` when tracked files outside ``results/`` have
+    uncommitted changes; ``unknown`` outside a git checkout. ``cwd``: a folder of the
+    checkout (default: this package's)."""
     def git(*args: str) -> str:
         return subprocess.run(["git", *args], capture_output=True, text=True,
-                              cwd=Path(__file__).parent, timeout=10).stdout.strip()
+                              cwd=cwd or Path(__file__).parent, timeout=10).stdout.strip()
 
     try:
         head = git("rev-parse", "HEAD")
-        dirty = bool(git("status", "--porcelain", "--untracked-files=no"))
+        dirty = bool(git("status", "--porcelain", "--untracked-files=no", "--", *CODE_PATHS))
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     return (head + ("-dirty" if dirty else "")) if head else "unknown"
 
 
-def code_version() -> str:
+def code_version(*, cwd: Path | None = None) -> str:
     """What a resumable run checks its code against: HEAD's hash, plus a digest of the
-    uncommitted changes to tracked files when there are any (``<hash>-dirty-<sha256[:12]>``,
-    so two different dirty trees differ); the installed dgtr-bench version outside git."""
+    uncommitted changes to tracked files outside ``results/`` when there are any
+    (``<hash>-dirty-<sha256[:12]>``, so two different dirty trees differ); the installed
+    dgtr-bench version outside git."""
     import hashlib
 
-    commit = git_commit()
+    commit = git_commit(cwd=cwd)
     if commit == "unknown":
         try:
             return "dgtr-bench " + md.version("dgtr-bench")
@@ -42,8 +49,8 @@ def code_version() -> str:
     if not commit.endswith("-dirty"):
         return commit
     try:
-        diff = subprocess.run(["git", "diff", "HEAD", "--binary"], capture_output=True, cwd=Path(__file__).parent,
-                              timeout=30).stdout
+        diff = subprocess.run(["git", "diff", "HEAD", "--binary", "--", *CODE_PATHS], capture_output=True,
+                              cwd=cwd or Path(__file__).parent, timeout=30).stdout
     except (OSError, subprocess.SubprocessError):
         return commit
     return f"{commit}-{hashlib.sha256(diff).hexdigest()[:12]}"

@@ -180,6 +180,7 @@ def run_experiment(exp: Experiment, *, out: Path, cache: Path, workers: int | No
                 from bench.leaderboard import leaderboard, write_leaderboard
 
                 board = leaderboard([folder], bootstrap=run.bootstrap, seed=seed)
+                out.mkdir(parents=True, exist_ok=True)  # a full-form run's folder is elsewhere
                 write_leaderboard(board, out / f"leaderboard_{run.name}.csv", out / f"leaderboard_{run.name}.md")
     rows = table_rows(exp, folders)
     meta = dict(command=command or " ".join(sys.argv), commit=git_commit(), wall_s=round(time.time() - t0, 1),
