@@ -6,6 +6,12 @@ from pathlib import Path
 import pytest
 import torch
 
+from bench.render.backends import prefer_headless_gl
+
+# MuJoCo picks its OpenGL backend when first imported: headless EGL (where no display is
+# set and MUJOCO_GL is not), so that the renderer's MuJoCo tests run in the whole suite too.
+prefer_headless_gl()
+
 # One intra-op thread: the suite is many small tensor ops, where OpenMP threads only add
 # barrier waits, and on a shared 2-core machine they make it 10x slower.
 torch.set_num_threads(1)

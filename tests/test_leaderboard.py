@@ -164,6 +164,7 @@ def test_dgtr_timing_is_uncached_and_changes_no_grasp(monkeypatch):
     calls = []
     real = tta.ab_tta
     monkeypatch.setattr(tta, "ab_tta", lambda *a, **k: calls.append(1) or real(*a, **k))
+    monkeypatch.setattr(dm, "_TTA_CACHE", {})  # an earlier test may have cached this very batch
     m = dm.DGTRMethod(tta_steps=2)
     first = m.predict(obs, seed=0)[0]
     m.predict(obs, seed=0)

@@ -27,21 +27,11 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from bench.experiment.spec import Experiment, RunSpec, Training, project_path
+from bench.experiment.spec import Experiment, RunSpec, Training, project_path, training_config
 from dgtr.errors import UsageError
 from dgtr.learning.trainer import Trainer
 
-__all__ = ["config_hash", "training_config", "TrainedRun", "train_all", "run_folders", "run_experiment"]
-
-
-def training_config(t: Training):
-    """``(recipe, config)`` of training ``t``: its config file (or the method's defaults)
-    with its ``set`` overrides."""
-    from dgtr.learning.registry import get_recipe
-
-    recipe = get_recipe(t.method)
-    cfg = recipe.config_from_toml(project_path(t.config)) if t.config else recipe.default_config()
-    return recipe, cfg.override(list(t.set))
+__all__ = ["config_hash", "TrainedRun", "train_all", "run_folders", "run_experiment"]
 
 
 def config_hash(method: str, config) -> str:

@@ -58,7 +58,7 @@ from pathlib import Path
 from bench.experiment import EXPERIMENTS_DIR, PROJECT_ROOT
 from dgtr.errors import UsageError
 
-__all__ = ["Experiment", "Training", "Row", "RunSpec", "Expectation", "Quick", "load_experiment",
+__all__ = ["Experiment", "Training", "Row", "RunSpec", "Expectation", "Quick", "load_experiment", "training_config",
            "experiment_names", "project_path", "QUICK_DEFAULTS"]
 
 #: the quick-form settings every experiment starts from (its own ``[quick]`` goes on top)
@@ -238,6 +238,16 @@ def _strings(d: dict, key: str, where: str) -> tuple[str, ...]:
     return tuple(v)
 
 
+def training_config(t: Training):
+    """``(recipe, config)`` of training ``t``: its config file (or the method's defaults)
+    with its ``set`` overrides."""
+    from dgtr.learning.registry import get_recipe
+
+    recipe = get_recipe(t.method)
+    cfg = recipe.config_from_toml(project_path(t.config)) if t.config else recipe.default_config()
+    return recipe, cfg.override(list(t.set))
+
+
 def _is_test_split(dataset: str) -> bool:
     """``"mini:test"`` (or any ``<dataset>:test``): the split nothing may be chosen on."""
     return dataset.strip().rsplit(":", 1)[-1] == "test"
@@ -260,8 +270,6 @@ def _no_test_selection(r: dict, rw: str) -> None:
 
 def _no_test_training(t: "Training", tw: str) -> None:
     """No training may see a test split."""
-    from bench.experiment.runner import training_config
-
     _, cfg = training_config(t)
     dataset = getattr(cfg.train, "dataset", None)
     if isinstance(dataset, str) and _is_test_split(dataset):
