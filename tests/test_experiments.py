@@ -193,3 +193,20 @@ def test_a_rerun_trains_nothing(quick_tables, monkeypatch):
     assert sum("reusing" in n for n in notes) == 3
     assert sum("already complete" in n for n in notes) == 2  # the runs too: nothing simulated again
     assert {p: p.stat().st_mtime_ns for p in cache.glob("*/model/weights.pt")} == before
+
+
+def test_a_full_form_run_folder_elsewhere_still_gets_its_table(quick_tables, tmp_path):
+    """A run with its own folder (sota's full form writes into results/reference/mini_test)
+    leaves the table's folder unmade until the leaderboard is written: it must be made."""
+    import dataclasses
+
+    tables, cache = quick_tables
+    exp, out = tables["sota"]
+    (run,) = exp.runs
+    moved = dataclasses.replace(exp, runs=(dataclasses.replace(run, folder=str(out / "runs" / run.name)),))
+    table_dir = tmp_path / "not" / "made"
+    notes = []
+    runner.run_experiment(moved, out=table_dir, cache=cache, workers=1, quick=True, use_folders=True,
+                          log=notes.append, command="bench experiment sota --quick")
+    assert any("already complete" in n for n in notes)  # the run was found finished where its folder says
+    assert (table_dir / f"leaderboard_{run.name}.csv").is_file() and (table_dir / "table.md").is_file()
