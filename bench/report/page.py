@@ -12,6 +12,7 @@ import numpy as np
 
 from bench.report import plots
 from bench.report.data import RunTables, load_runs
+from bench.summary import TABLE1
 
 __all__ = ["build_report", "png_of_array"]
 
@@ -23,11 +24,10 @@ td.n{text-align:right;font-variant-numeric:tabular-nums}th{background:#f3f3f3}im
 _IMAGE_CHECK = """window.addEventListener('load',function(){var im=document.images,ok=0;
 for(var i=0;i<im.length;i++){if(im[i].complete&&im[i].naturalWidth>0){ok++;}}
 document.body.setAttribute('data-images',String(im.length));document.body.setAttribute('data-images-loaded',String(ok));});"""
-_COLUMNS = [("n_objects", "objects", 0), ("n_grasps", "grasps", 0), ("q1", "Q1 ↑", 3), ("eta_np", "η_np (%) ↑", 1),
-            ("eta_tb", "η_tb (%) ↑", 1), ("success_any", "η_success (%) ↑", 1),
-            ("success_all", "success_all (%) ↑", 1), ("pen_cm", "Pen (cm) ↓", 3), ("delta_t", "δt (%) ↑", 1),
-            ("delta_r", "δr (%) ↑", 1), ("delta_q", "δq (%) ↑", 1), ("margin_g_median", "margin (g) ↑", 2),
-            ("t_inf_ms", "T_inf (ms) ↓", 1)]
+#: the summary table's columns: summary.md's (the paper's Table 1 layout) with the counts
+#: first and the stability margin before T_inf
+_COLUMNS = ([("n_objects", "objects", 0), ("n_grasps", "grasps", 0)] + [c for c in TABLE1 if c[0] != "t_inf_ms"]
+            + [("margin_g_median", "margin (g) ↑", 2)] + [c for c in TABLE1 if c[0] == "t_inf_ms"])
 
 
 def png_of_array(image: np.ndarray) -> bytes:
