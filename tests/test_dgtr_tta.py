@@ -44,12 +44,13 @@ def mesh_contacts(hand, obj, grasps: GraspBatch, scale: float) -> torch.Tensor:
 
 
 # ---------------------------------------------------------------------------------------------- AB-TTA
-def test_ab_tta_undoes_a_push_and_keeps_the_contacts(hand32, mini):
+@pytest.mark.parametrize("moderate", [False, True], ids=["default", "moderated"])
+def test_ab_tta_undoes_a_push_and_keeps_the_contacts(hand32, mini, moderate):
     m = mini[0]
     gt = m["grasps"][:3]
     start = pushed(gt)
     dense = m["obj"].surface_points(8192, seed=11, oversample=4)[0]  # normalised, not the cloud TTA sees
-    result = run_ab_tta(hand32, start, m["cloud"], TTAConfig(), history=True)
+    result = run_ab_tta(hand32, start, m["cloud"], TTAConfig(moderate_translation=moderate), history=True)
     before = object_penetration(hand32, start, dense)
     after = object_penetration(hand32, result.grasps, dense)
     assert (before > 0.004).all(), before  # the push did penetrate
@@ -59,17 +60,19 @@ def test_ab_tta_undoes_a_push_and_keeps_the_contacts(hand32, mini):
     h = result.history
     assert set(h) == {"pen", "dist", "spen", "total", "n_selected"}
     assert all(v.shape == (TTAConfig().steps + 1, 3) for v in h.values())
-    assert (h["total"][-1] < h["total"][0]).all() and (h["pen"][-1] < 0.1 * h["pen"][0]).all()
+    # the cloud-based L_pen ends at 1-11% of its start, the translation free or frozen
+    assert (h["total"][-1] < h["total"][0]).all() and (h["pen"][-1] < 0.2 * h["pen"][0]).all()
 
 
 def test_translation_moderation(hand32, mini):
     m = mini[0]
     start = pushed(m["grasps"][:2])
-    cfg = TTAConfig(steps=5)
+    cfg = TTAConfig(steps=5, moderate_translation=True)
     frozen = ab_tta(hand32, start, m["cloud"], cfg)
     assert torch.equal(frozen.translation, start.translation)
     assert not torch.equal(frozen.joints, start.joints) and not torch.equal(frozen.rotation, start.rotation)
-    for free in (dataclasses.replace(cfg, beta_t=1.0), dataclasses.replace(cfg, moderate_translation=False)):
+    for free in (dataclasses.replace(cfg, beta_t=1.0), dataclasses.replace(cfg, moderate_translation=False),
+                 TTAConfig(steps=5)):  # the default: the full translation step
         moved = ab_tta(hand32, start, m["cloud"], free)
         assert (moved.translation - start.translation).norm(dim=-1).min() > 1e-4
     half = ab_tta(hand32, start, m["cloud"], dataclasses.replace(cfg, beta_t=0.1))

@@ -143,6 +143,27 @@ def test_method_specs_and_options(outside):
         build_method("gtt")
 
 
+def test_method_arg_booleans_are_booleans():
+    """``--method-arg dgtr.tta_moderate_translation=false`` once reached AB-TTA as the string
+    ``'false'``, which the bool field took as true: the option silently did nothing."""
+    from dgtr.learning.method import prefixed_options
+    from dgtr.model.tta import TTAConfig
+
+    specs = parse_method_specs("a=dgtr,b=dgtr", ["a.tta_moderate_translation=false", "b.tta=FALSE",
+                                                 "a.tta_steps=50", "a.tta_tau=0.02"])
+    assert specs[0].options == dict(tta_moderate_translation=False, tta_steps=50, tta_tau=0.02)
+    assert specs[1].options == dict(tta=False)
+    cfg = prefixed_options(specs[0].options, TTAConfig, method="dgtr", others="")
+    assert cfg.moderate_translation is False and cfg.steps == 50
+    assert isinstance(prefixed_options(dict(tta_beta_t=1), TTAConfig, method="dgtr", others="").beta_t, float)
+    for bad in (dict(tta_moderate_translation="false"), dict(tta_steps=2.5), dict(tta_steps=True),
+                dict(tta_distance=3)):
+        with pytest.raises(MethodError, match="expected a"):
+            prefixed_options(bad, TTAConfig, method="dgtr", others="")
+    with pytest.raises(MethodError, match="tta: expected true or false"):
+        build_method("dgtr", dict(tta="no"))
+
+
 def test_bench_run_refuses_bad_method_lines(fixture_root, tmp_path, capsys):
     assert _run(fixture_root, tmp_path / "a", "--methods", "gt,gt") == 2  # usage: exit 2
     assert "listed twice" in capsys.readouterr().err

@@ -54,15 +54,40 @@ def prefixed_options(fields: dict, config_cls: type, *, method: str, others: str
     method's settings (e.g. its test-time adaptation's) given as method options; an unknown
     option (``others``: the method's other options, for the message) or a bad value raises
     :class:`MethodError` naming it."""
+    types = {f"{prefix}{f.name}": f.type if isinstance(f.type, str) else getattr(f.type, "__name__", "")
+             for f in dataclasses.fields(config_cls)}
     known = {f"{prefix}{f.name}": f.name for f in dataclasses.fields(config_cls)}
     unknown = sorted(set(fields) - set(known))
     if unknown:
         raise MethodError(f"{method}: unknown option(s) {unknown}; the options are {others} and "
                           f"{', '.join(sorted(known))}")
+    values = {}
+    for key, value in fields.items():
+        values[known[key]] = _typed(value, types[key], where=f"{method}: {key}")
     try:
-        return config_cls(**{known[k]: v for k, v in fields.items()})
+        return config_cls(**values)
     except (TypeError, ValueError) as e:
         raise MethodError(f"{method}: {e}") from None
+
+
+def _typed(value, type_name: str, *, where: str):
+    """``value`` checked against a settings field's declared scalar type (``bool``, ``int``,
+    ``float``, ``str``; an int is taken for a float); other types pass unchecked. A
+    mismatch raises :class:`MethodError`: a string ``"false"`` must not switch a bool on."""
+    if type_name == "bool":
+        ok = isinstance(value, bool)
+    elif type_name == "int":
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif type_name == "float":
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        value = float(value) if ok else value
+    elif type_name == "str":
+        ok = isinstance(value, str)
+    else:
+        return value
+    if not ok:
+        raise MethodError(f"{where}: expected a {type_name}, got {value!r}")
+    return value
 
 
 @dataclasses.dataclass(frozen=True)

@@ -264,11 +264,17 @@ class MethodSpec(NamedTuple):
 
 def parse_value(value: str):
     """A command-line value: a Python literal where it parses (``3``, ``False``,
-    ``'cuda'``), else the bare string (``--method-arg``, ``--set``)."""
+    ``'cuda'``), TOML's ``true`` / ``false`` (any case) as booleans, else the bare string
+    (``--method-arg``, ``bench run --set``). ``false`` was once the string ``'false'``,
+    which a boolean option took as true."""
     try:
         return ast.literal_eval(value)
     except (ValueError, SyntaxError):
-        return value
+        pass
+    word = value.strip().lower()
+    if word in ("true", "false"):
+        return word == "true"
+    return value
 
 
 def parse_method_specs(methods: str, method_args: list[str] | None = None) -> list[MethodSpec]:

@@ -13,8 +13,10 @@ Options (``--method-arg LABEL.KEY=VALUE``):
   observation by contact points and penetration (:mod:`dgtr.model.selection`).
 - ``device`` (default ``"cpu"``; ``"cuda"`` when present).
 - ``tta_<field>``: any field of :class:`~dgtr.model.tta.TTAConfig`, e.g. ``tta_steps=50``,
-  ``tta_tau=0.02``, ``tta_distance="vanilla"``, ``tta_moderate_translation=False`` (the
-  AB-TTA ablation's switches).
+  ``tta_tau=0.02``, ``tta_distance="vanilla"``, ``tta_moderate_translation=true`` (the
+  paper's translation moderation; off by default, chosen on validation). Values are
+  checked against the field's type (``false``, ``False`` and ``0`` differ: only the
+  first two are a bool).
 
 An observation the network cannot use (non-finite points, fewer points than the first
 set-abstraction layer needs) gets no grasps and one line on stderr; the run goes on.
@@ -59,6 +61,8 @@ class DGTRMethod(LearnedMethod):
 
         self.tta_config = prefixed_options(tta_fields, TTAConfig, method=self.name,
                                            others="checkpoint, tta, top_k, device")
+        if not isinstance(tta, bool):
+            raise MethodError(f"tta: expected true or false, got {tta!r}")
         if top_k is not None and (not isinstance(top_k, int) or top_k < 1):
             raise MethodError(f"top_k: expected a positive integer or None, got {top_k!r}")
         super().__init__(checkpoint=checkpoint, device=device)

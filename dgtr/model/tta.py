@@ -26,8 +26,9 @@ The loss, per grasp (summed over grasps, so every grasp's gradient is its own)::
 
 What the paper fixes (as this project reads it, and this module takes as given): the three terms and their
 weights ``alpha = (5, 3, 5)``; the generalised distance over keypoints near the object
-in the coarse *or* the current grasp; translation moderation (the palm translation is
-not updated by default, the rotation and joints are). What it leaves open, and what is
+in the coarse *or* the current grasp; translation moderation (the palm translation moves
+less than the rotation and joints, or not at all), which this project offers but does not
+use by default: validation rejected it ("Translation moderation" below). What it leaves open, and what is
 chosen here (every one is a :class:`TTAConfig` field, and a ``tta_<field>`` option of
 ``bench run``'s ``dgtr``):
 
@@ -77,12 +78,17 @@ generalised one.
 - **Rotation**: an axis-angle delta ``omega (B, 3)`` in the palm frame, ``R = R_coarse
   Exp(omega)``, starting at 0: always a proper rotation, no re-normalisation, and the
   step size is an angle.
-- **Translation moderation**: ``beta_t`` scales the translation's *step*. Read as a
-  gradient scale it would do nothing under Adam (a constant gradient scale cancels in
-  ``m / sqrt(v)``), so it scales the translation's learning rate, ``beta_t *
-  lr_translation``, which for SGD is the same as scaling the gradient. ``beta_t = 0``
-  (the default) freezes the translation exactly; ``moderate_translation=False`` uses the
-  full step (``beta_t`` ignored).
+- **Translation moderation**: with ``moderate_translation=True`` (the paper's AB-TTA),
+  ``beta_t`` scales the translation's *step*. Read as a gradient scale it would do
+  nothing under Adam (a constant gradient scale cancels in ``m / sqrt(v)``), so it
+  scales the translation's learning rate, ``beta_t * lr_translation``, which for SGD is
+  the same as scaling the gradient; ``beta_t = 0`` freezes the translation exactly. The
+  default, ``moderate_translation=False``, gives the translation the full step
+  (``beta_t`` ignored): on 51 validation objects the shipped network's grasps refined
+  without moderation held more often (success_any 41.5 against 36.0 with the frozen
+  translation; paired over objects +5.5 points, 95% interval [2.6, 8.8]; better on 28
+  objects, worse on 10) and penetrated less (0.36 against 0.45 cm):
+  ``results/tta_moderation/``. ``tta_moderate_translation=true`` restores the paper's.
 - Joints are clamped into their limits after every step (:func:`dgtr.hand.joints.clamp_joints`).
 
 Invalid grasps (:meth:`GraspBatch.valid_mask` false) come back unchanged. The work runs
@@ -133,7 +139,7 @@ class TTAConfig:
     lr_rotation: float = 1e-3  # rad (axis-angle delta)
     lr_translation: float = 1e-3  # m, before beta_t
     beta_t: float = 0.0  # translation step scale: 0 = frozen (translation moderation)
-    moderate_translation: bool = True  # False: translation takes the full step
+    moderate_translation: bool = False  # True: the paper's translation moderation (beta_t); chosen on validation (module doc)
     distance: str = "generalised"  # "generalised" or "vanilla"
     keypoints: str = "contact_candidates"  # or "penetration_keypoints"
     dist_reduction: str = "sum"  # over the selected keypoints: "sum" or "mean"

@@ -16,6 +16,11 @@ variants' losses must agree to float tolerance. Measured (batch 32, 2 threads) w
 or every cell in turn on a shared machine (process CPU seconds per step)::
 
     python tests/benchmarks/test_perf_dsmt_step.py 3
+
+and the step with PyTorch's huge-page allocations off and on (``dgtr/__init__.py`` turns
+them on), alternating child processes::
+
+    python tests/benchmarks/test_perf_dsmt_step.py huge-pages 2
 """
 from __future__ import annotations
 
@@ -141,5 +146,49 @@ def round_robin(rounds: int, batch: int = BATCH) -> None:
               f"after {a:6.2f} CPU-s (wall {statistics.median(wall[f'{s}-after']):5.2f})  ratio {b / a:.2f}x")
 
 
+def _one_process(rounds: int, batch: int = BATCH) -> None:
+    """Child of :func:`huge_pages`: the "after" cells' best CPU-s over ``rounds`` steps,
+    one thread, printed as ``stage seconds`` lines."""
+    import tempfile
+
+    torch.set_num_threads(1)
+    tr = make_trainer(batch, Path(tempfile.mkdtemp()))
+    for stage in ("dmt", "smpt"):
+        run = make_cell(tr, stage, "after")
+        run()
+        best = float("inf")
+        for _ in range(rounds):
+            c = time.process_time()
+            run()
+            best = min(best, time.process_time() - c)
+        print(stage, best)
+
+
+def huge_pages(pairs: int, rounds: int = 3) -> None:
+    """The training step with PyTorch's transparent-huge-page allocations off and on
+    (``THP_MEM_ALLOC_ENABLE``, read once per process: so one child process per setting,
+    alternated ``pairs`` times), one thread, batch 32; the best of each setting."""
+    import os
+    import subprocess
+
+    best: dict[tuple[str, str], float] = {}
+    for _ in range(pairs):
+        for thp in ("0", "1"):
+            out = subprocess.run([sys.executable, __file__, "child", str(rounds)], check=True, text=True,
+                                 capture_output=True, env={**os.environ, "THP_MEM_ALLOC_ENABLE": thp}).stdout
+            for line in out.splitlines():
+                stage, sec = line.split()
+                best[stage, thp] = min(best.get((stage, thp), float("inf")), float(sec))
+    print(f"DSMT step, batch {BATCH}, 1 thread, best of {pairs} x {rounds} steps per setting (process CPU s)")
+    for stage in ("dmt", "smpt"):
+        off, on = best[stage, "0"], best[stage, "1"]
+        print(f"{stage:5} huge pages off {off:5.2f}  on {on:5.2f}  ratio {off / on:.2f}x")
+
+
 if __name__ == "__main__":
-    round_robin(int(sys.argv[1]) if len(sys.argv) > 1 else 3)
+    if len(sys.argv) > 1 and sys.argv[1] == "child":
+        _one_process(int(sys.argv[2]))
+    elif len(sys.argv) > 1 and sys.argv[1] == "huge-pages":
+        huge_pages(int(sys.argv[2]) if len(sys.argv) > 2 else 2)
+    else:
+        round_robin(int(sys.argv[1]) if len(sys.argv) > 1 else 3)
