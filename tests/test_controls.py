@@ -115,7 +115,7 @@ def test_the_methods_return_the_perturbed_stored_grasps(mini):
     ("control:open-hand=0.1", "takes no =VALUE"),
     ("control:palm-ofset", "Did you mean control:palm-offset"),
     ("control:palm-offset=-0.05", "offset: expected metres in (0, 1], got -0.05"),
-    ("control:palm-offset=far", "offset: expected metres in (0, 1], got 'far'"),
+    ("control:palm-offset=far", "offset: expected a float, got 'far'"),
 ])
 def test_bad_control_specs_are_usage_errors(methods, needle, tmp_path, capsys):
     rc = main(["run", "--dataset", "mini:test", "--methods", methods, "--max-objects", "1", "--workers", "1",

@@ -97,6 +97,28 @@ def test_a_bad_file_is_refused_naming_the_file_and_key(tmp_path, text, message):
     assert message in str(e.value) and str(path) in str(e.value)
 
 
+@pytest.mark.parametrize("options, message", [
+    ('{ tta_moderate_translation = "false" }', "tta_moderate_translation: expected a bool"),
+    ("{ tta_stepz = 5 }", "unknown option(s) ['tta_stepz']"),
+    ("{ top_k = 2.5 }", "top_k: expected an int"),
+    ("{ guidance = 1 }", "unknown option(s) ['guidance']"),
+])
+def test_a_bad_row_option_is_refused_before_anything_trains(tmp_path, monkeypatch, options, message):
+    """Row options were once checked only when the row was built, after its trainings."""
+    text = ('description = "x"\ncolumns = ["success_any"]\n[trainings.t]\nmethod = "dgtr"\n'
+            'config = "dgtr/model/configs/mini_cpu.toml"\n'
+            f'[runs.test.rows.a]\nmethod = "dgtr"\ntraining = "t"\noptions = {options}\n')
+    exp = load_experiment(_write(tmp_path, text))
+
+    def no_training(*a, **k):
+        raise AssertionError("trained before the rows were checked")
+
+    monkeypatch.setattr(runner, "Trainer", no_training)
+    with pytest.raises(UsageError) as e:
+        runner.run_experiment(exp, out=tmp_path / "out", cache=tmp_path / "cache", workers=1, log=lambda _: None)
+    assert message in str(e.value) and "run test, row a" in str(e.value)
+
+
 def test_an_unknown_name_lists_the_experiments(capsys):
     from bench.cli import main
 

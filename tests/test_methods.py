@@ -158,9 +158,9 @@ def test_method_arg_booleans_are_booleans():
     assert isinstance(prefixed_options(dict(tta_beta_t=1), TTAConfig, method="dgtr", others="").beta_t, float)
     for bad in (dict(tta_moderate_translation="false"), dict(tta_steps=2.5), dict(tta_steps=True),
                 dict(tta_distance=3)):
-        with pytest.raises(MethodError, match="expected a"):
+        with pytest.raises(MethodError, match="expected an? "):
             prefixed_options(bad, TTAConfig, method="dgtr", others="")
-    with pytest.raises(MethodError, match="tta: expected true or false"):
+    with pytest.raises(MethodError, match="tta: expected a bool, got 'no'"):
         build_method("dgtr", dict(tta="no"))
 
 

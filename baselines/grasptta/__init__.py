@@ -214,6 +214,11 @@ class GraspTTAMethod(Baseline):
             self.contactnet = load_contactnet(contactnet, device=self.device)
             self.hand = HandModel(n_surface_points=256).to(device=self.device)
 
+    @classmethod
+    def check_options(cls, options: dict) -> None:
+        """``options``: the ``tta_<field>`` ones (the named ones are the registry's)."""
+        tta_config(options, "grasptta")
+
     def sample(self, clouds, scales, observations, generator):
         x = self.model.sample(clouds, self.n_grasps, generator)  # (B, n, 31)
         out = [GraspCodec.decode(x[b], s) for b, s in enumerate(scales)]

@@ -127,6 +127,25 @@ def _methods(run: RunSpec, trained: dict[str, TrainedRun]):
     return specs
 
 
+def check_rows(exp: Experiment) -> None:
+    """Every row's method and options checked before anything trains (a typo in a row's
+    option once surfaced only after hours of training): :func:`check_method_options`, a
+    row trained here counting as given its checkpoint. Raises :class:`UsageError` naming
+    the run and row."""
+    from dgtr.learning.method import MethodError
+    from dgtr.learning.registry import check_method_options
+
+    for run in exp.runs:
+        for row in run.rows:
+            options = dict(row.options)
+            if row.training or row.checkpoint:
+                options["checkpoint"] = "(trained by the experiment)"
+            try:
+                check_method_options(row.method, options)
+            except MethodError as e:
+                raise UsageError(f"{exp.name}: run {run.name}, row {row.label}: {e}") from None
+
+
 def run_folders(exp: Experiment, out: Path, *, use_folders: bool) -> dict[tuple[str, int], Path]:
     """``(run, seed) -> folder`` of every benchmark run of ``exp``."""
     folders = {}
@@ -152,6 +171,7 @@ def run_experiment(exp: Experiment, *, out: Path, cache: Path, workers: int | No
 
     t0 = time.time()
     out = Path(out)
+    check_rows(exp)
     trained = train_all(exp, cache=cache, progress=progress, log=log)
     folders = run_folders(exp, out, use_folders=use_folders)
     for run in exp.runs:

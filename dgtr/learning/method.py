@@ -38,7 +38,7 @@ from dgtr.errors import DataError, UsageError
 from dgtr.grasp import GraspBatch
 
 __all__ = ["Observation", "GraspMethod", "MethodError", "MethodUsageError", "ENTRY_POINT_GROUP",
-           "installed_methods", "name_of", "prefixed_options"]
+           "installed_methods", "name_of", "prefixed_options", "typed"]
 
 
 class MethodError(DataError):
@@ -63,14 +63,14 @@ def prefixed_options(fields: dict, config_cls: type, *, method: str, others: str
                           f"{', '.join(sorted(known))}")
     values = {}
     for key, value in fields.items():
-        values[known[key]] = _typed(value, types[key], where=f"{method}: {key}")
+        values[known[key]] = typed(value, types[key], where=f"{method}: {key}")
     try:
         return config_cls(**values)
     except (TypeError, ValueError) as e:
         raise MethodError(f"{method}: {e}") from None
 
 
-def _typed(value, type_name: str, *, where: str):
+def typed(value, type_name: str, *, where: str):
     """``value`` checked against a settings field's declared scalar type (``bool``, ``int``,
     ``float``, ``str``; an int is taken for a float); other types pass unchecked. A
     mismatch raises :class:`MethodError`: a string ``"false"`` must not switch a bool on."""
@@ -86,7 +86,7 @@ def _typed(value, type_name: str, *, where: str):
     else:
         return value
     if not ok:
-        raise MethodError(f"{where}: expected a {type_name}, got {value!r}")
+        raise MethodError(f"{where}: expected {'an' if type_name == 'int' else 'a'} {type_name}, got {value!r}")
     return value
 
 
@@ -159,6 +159,13 @@ class GraspMethod(abc.ABC):
     uses_points: bool = True
     #: the options it was built with (set by :func:`dgtr.learning.registry.build_method`)
     options: dict[str, Any] = {}
+
+    @classmethod
+    def check_options(cls, options: dict[str, Any]) -> None:
+        """Refuse bad ``options`` (:class:`MethodError`) without building the method: no
+        checkpoint is read (``bench experiment`` checks every row before it trains). The
+        registry has already checked the names and the annotated scalar types of the
+        constructor's own parameters; a method taking ``**fields`` checks those here."""
 
     @abc.abstractmethod
     def predict(self, observations: Sequence[Observation], *, seed: int) -> list[GraspBatch]:

@@ -48,7 +48,7 @@ from typing import NamedTuple
 from dgtr.learning.method import ENTRY_POINT_GROUP, GraspMethod, MethodError, MethodUsageError, installed_methods
 from dgtr.errors import BenchError
 
-__all__ = ["register", "register_lazy", "get_method_class", "build_method", "available_methods",
+__all__ = ["register", "register_lazy", "get_method_class", "build_method", "check_method_options", "available_methods",
            "parse_method_specs", "parse_value", "MethodSpec", "ENTRY_POINT_GROUP", "get_recipe", "trainable_methods",
            "CONTROLS", "CONTROL_PREFIX", "split_control"]
 
@@ -199,32 +199,70 @@ def trainable_methods() -> dict[str, object]:
     return dict(sorted(out.items()))
 
 
+def _scalar_type(annotation) -> tuple[str, bool]:
+    """A constructor parameter's annotation -> (``bool`` / ``int`` / ``float`` / ``str`` or
+    ``""`` when not one of those, whether ``None`` is allowed)."""
+    text = annotation if isinstance(annotation, str) else getattr(annotation, "__name__", "")
+    parts = [p.strip() for p in text.split("|")]
+    optional = "None" in parts
+    rest = [p for p in parts if p != "None"]
+    return (rest[0] if len(rest) == 1 and rest[0] in ("bool", "int", "float", "str") else ""), optional
+
+
+def check_method_options(spec: str, options: dict | None = None) -> type[GraspMethod]:
+    """Check ``options`` for ``spec`` without building it (no checkpoint is read): the
+    names against the constructor's parameters (an unknown or missing one is an error
+    naming the accepted ones), the values of its ``bool`` / ``int`` / ``float`` / ``str``
+    parameters against their annotations, then the class's own
+    :meth:`~dgtr.learning.method.GraspMethod.check_options`. Returns the class."""
+    from dgtr.learning.method import typed
+
+    cls = get_method_class(spec)
+    options = dict(options or {})
+    if spec.startswith(FILE_PREFIX):
+        options = {"path": spec[len(FILE_PREFIX):], **options}
+    if spec.startswith(CONTROL_PREFIX) and split_control(spec)[1] is not None:
+        options = _control_value(spec, cls, options)
+    signature = inspect.signature(cls.__init__).parameters
+    params = [p for n, p in signature.items() if n not in ("self", "dataset")
+              and p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    accepted = [p.name for p in params]
+    takes_any = any(p.kind is p.VAR_KEYWORD for p in signature.values())
+    unknown = sorted(set(options) - set(accepted)) if not takes_any else []
+    if unknown or "dataset" in options:
+        raise MethodUsageError(f"method {spec!r}: unknown option(s) {', '.join(unknown or ['dataset'])}; "
+                               f"it accepts {', '.join(accepted) or 'none'}")
+    missing = [p.name for p in params if p.default is p.empty and p.name not in options]
+    if missing:
+        raise MethodUsageError(f"method {spec!r}: missing option(s) {', '.join(missing)} "
+                               f"(give them as --method-arg LABEL.{missing[0]}=VALUE)")
+    for p in params:
+        if p.name in options:
+            kind, optional = _scalar_type(p.annotation)
+            if kind and not (optional and options[p.name] is None):
+                try:
+                    typed(options[p.name], kind, where=p.name)
+                except MethodError as e:  # a bad value on the command line: a usage error
+                    raise MethodUsageError(f"method {spec!r}: {e}") from None
+    cls.check_options({k: v for k, v in options.items() if k not in accepted})
+    return cls
+
+
 def build_method(spec: str, options: dict | None = None, *, dataset=None) -> GraspMethod:
     """Instantiate ``spec`` with ``options`` (its constructor's keyword arguments; an
     unknown option is an error naming the accepted ones). ``dataset`` goes to methods
     that declare ``needs_dataset``."""
-    cls = get_method_class(spec)
     options = dict(options or {})
     if spec.startswith(FILE_PREFIX):
         if "path" in options:
             raise MethodUsageError(f"method {spec!r}: the path is the spec itself; drop the path option")
         if not spec[len(FILE_PREFIX):]:
             raise MethodUsageError("method 'file:': give the predictions' path, file:PATH")
+    cls = check_method_options(spec, options)
+    if spec.startswith(FILE_PREFIX):
         options = {"path": spec[len(FILE_PREFIX):], **options}
     if spec.startswith(CONTROL_PREFIX) and split_control(spec)[1] is not None:
         options = _control_value(spec, cls, options)
-    params = [p for n, p in inspect.signature(cls.__init__).parameters.items() if n not in ("self", "dataset")
-              and p.kind in (p.KEYWORD_ONLY, p.POSITIONAL_OR_KEYWORD)]
-    accepted = [p.name for p in params]
-    takes_any = any(p.kind is p.VAR_KEYWORD for p in inspect.signature(cls.__init__).parameters.values())
-    unknown = sorted(set(options) - set(accepted)) if not takes_any else []
-    if unknown or "dataset" in options:
-        raise MethodUsageError(f"method {spec!r}: unknown option(s) {', '.join(unknown or ['dataset'])}; "
-                          f"it accepts {', '.join(accepted) or 'none'}")
-    missing = [p.name for p in params if p.default is p.empty and p.name not in options]
-    if missing:
-        raise MethodUsageError(f"method {spec!r}: missing option(s) {', '.join(missing)} "
-                          f"(give them as --method-arg LABEL.{missing[0]}=VALUE)")
     kwargs = dict(options)
     if cls.needs_dataset:
         if dataset is None:

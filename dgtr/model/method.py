@@ -70,6 +70,14 @@ class DGTRMethod(LearnedMethod):
         self._use_cache = True
         self.hand = HandModel(n_surface_points=1024).to(device=self.device)
 
+    @classmethod
+    def check_options(cls, options: dict) -> None:
+        """``options``: the ``tta_<field>`` ones (the named ones are the registry's)."""
+        from dgtr.learning.method import prefixed_options
+        from dgtr.model.tta import TTAConfig
+
+        prefixed_options(options, TTAConfig, method=cls.name, others="checkpoint, tta, top_k, device")
+
     @property
     def n_points(self) -> int:
         return self.config.model.n_points
