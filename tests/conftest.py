@@ -116,3 +116,20 @@ def need(module: str):
         return importlib.import_module(module)
     return pytest.importorskip(module)
 
+
+
+@pytest.fixture
+def headless_browser(tmp_path) -> tuple[str, list[str]]:
+    """``(chromium, flags)`` for ``--dump-dom`` / ``--screenshot`` of an offline page;
+    skips where no chromium is installed, fails in CI (``.ci/run`` installs Debian's)."""
+    import os
+    import shutil
+
+    exe = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
+    if exe is None:
+        if os.environ.get("DGTR_CI") == "1":
+            pytest.fail("no headless browser: .ci/run installs Debian's chromium")
+        pytest.skip("no chromium on this machine (apt-get install chromium)")
+    return exe, ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                 "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                 f"--user-data-dir={tmp_path / 'profile'}"]

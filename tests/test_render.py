@@ -36,14 +36,26 @@ def _hand_object_pixels(image: np.ndarray) -> tuple[float, float]:
     return float((rgb[..., 0] - rgb[..., 2] > 25).mean()), float((rgb[..., 2] - rgb[..., 0] > 25).mean())
 
 
+def _first(rows: list[dict], **want) -> dict:
+    """The first row whose columns have the ``want`` values (the reference is remade when
+    the shipped methods change, so rows are picked by what they hold, not by index)."""
+    return next(r for r in rows if all(r[k] == v for k, v in want.items()))
+
+
+def _gated_index(method: str, code: str) -> int:
+    return int(_first(_rows(method, code), reason="penetration")["grasp_index"])
+
+
 def test_outcome_labels_and_colours_follow_grasps_csv():
     rows = _rows("dgtr", MUG)
-    assert outcome_of(rows[0]) == ("held 6/6", COLOURS["held"])          # held in all six
-    assert outcome_of(rows[3]) == ("penetration gate", COLOURS["penetration"])
-    assert outcome_of(rows[6]) == ("held 0/6, slipped in all 6", COLOURS["none"])
-    partial = dict(rows[0], **{"held_-z": "0", "held_+x": "0", "success_all": "0", "reason": "slipped"})
+    none = {f"held_{d}": "0" for d in ("+x", "-x", "+y", "-y", "+z", "-z")}
+    held = _first(rows, success_all="1")
+    assert outcome_of(held) == ("held 6/6", COLOURS["held"])  # held in all six
+    assert outcome_of(_first(rows, reason="penetration")) == ("penetration gate", COLOURS["penetration"])
+    assert outcome_of(_first(rows, reason="slipped", **none)) == ("held 0/6, slipped in all 6", COLOURS["none"])
+    partial = dict(held, **{"held_-z": "0", "held_+x": "0", "success_all": "0", "reason": "slipped"})
     assert outcome_of(partial) == ("held 4/6, slipped +x \u2212z", COLOURS["some"])
-    assert outcome_of(dict(rows[0], reason="invalid_input", **{f"held_{d}": "0" for d in ("+x", "-x", "+y", "-y",
+    assert outcome_of(dict(held, reason="invalid_input", **{f"held_{d}": "0" for d in ("+x", "-x", "+y", "-y",
                                                                                           "+z", "-z")})) \
         == ("invalid input", COLOURS["invalid_input"])
     # every row of the run gets the category its columns say
@@ -106,7 +118,9 @@ def test_auto_falls_back_to_matplotlib_without_gl(monkeypatch):
 def test_rollout_of_a_slipping_grasp_has_six_changing_directions(tmp_path, backend):
     from bench.render.rollout import render_rollout
 
-    r = render_rollout(CI, method="dgtr", code=MUG, grasp=6, size=48, frames=3, backend=backend)
+    none = {f"held_{d}": "0" for d in ("+x", "-x", "+y", "-y", "+z", "-z")}
+    slipped = int(_first(_rows("dgtr", MUG), reason="slipped", **none)["grasp_index"])
+    r = render_rollout(CI, method="dgtr", code=MUG, grasp=slipped, size=48, frames=3, backend=backend)
     assert r.images.shape == (3, 6, 48, 48, 3)
     assert not r.held.any() and r.matches_run            # the run's outcome: slipped in all six
     assert set(r.reason) == {"slipped"}
@@ -130,7 +144,8 @@ def test_cli_refuses_unknown_method_object_and_unsimulated_grasp(capsys):
     assert main(["render", str(CI), "--objects", "proc-nothing"]) == 2
     assert MUG in capsys.readouterr().err
     assert main(["render", str(CI), "--rollout", "--method", "nope", "--object", MUG, "--grasp", "0"]) == 2
-    assert main(["render", str(CI), "--rollout", "--method", "dgtr", "--object", MUG, "--grasp", "3"]) == 2
+    assert main(["render", str(CI), "--rollout", "--method", "dgtr", "--object", MUG, "--grasp",
+                 str(_gated_index("dgtr", MUG))]) == 2
     assert "penetration gate" in capsys.readouterr().err
     assert main(["render", str(CI / "missing")]) == 1
 
@@ -148,3 +163,48 @@ def test_run_folder_falls_back_to_the_bundled_mini_dataset(tmp_path):
     run = RunFolderView.open(run_dir)
     assert Path(run.dataset.root).resolve() == Path(mini_root()).resolve()
     assert run.load_object(MUG).name
+
+
+def test_interactive_page_holds_the_posed_hands_and_draws_in_a_browser(tmp_path, headless_browser):
+    """``bench render --interactive``: the page's hands are the visual meshes at each grasp's
+    pose (to the stored quantum), labelled as the grid tiles are; a real browser draws them."""
+    import base64
+    import re
+
+    import torch
+
+    from bench.render.interactive import QUANTUM, interactive_page
+    from bench.render.run_folder import RunFolderView
+    from dgtr.hand.model import HandModel
+
+    run = RunFolderView.open(CI)
+    page = interactive_page(run, method="dgtr", code=MUG, per_object=3, out=tmp_path / "mug.html")
+    text = page.read_text()
+    data = json.loads(re.search(r'<script type="application/json" id="grasp-data">(.*?)</script>', text,
+                                re.S).group(1).replace("<\\/", "</"))
+    grasps, rows = run.grasps("dgtr", MUG)
+    assert [g["index"] for g in data["grasps"]] == [0, 1, 2]
+    assert [g["label"] for g in data["grasps"]] == [outcome_of(r)[0] for r in rows[:3]]
+    hand = HandModel(n_surface_points=16, dtype=torch.float64)
+    with torch.no_grad():
+        want = hand.visual_mesh(hand.all_body_poses(grasps[1:2])[0])
+    got = np.frombuffer(base64.b64decode(data["grasps"][1]["vertices"]), "<i2").reshape(-1, 3) * QUANTUM
+    assert np.abs(got - np.asarray(want.vertices)).max() <= QUANTUM / 2 + 1e-9
+    faces = np.frombuffer(base64.b64decode(data["hand_faces"]), "<u2").reshape(-1, 3)
+    assert np.array_equal(faces, np.asarray(want.faces))
+    obj = run.load_object(MUG).mesh
+    assert len(base64.b64decode(data["object"]["vertices"])) == 6 * len(obj.vertices)
+
+    exe, flags = headless_browser
+    dom = subprocess.run([exe, *flags, "--dump-dom", page.as_uri()], capture_output=True, text=True,
+                         timeout=120).stdout
+    body = re.search(r"<body[^>]*>", dom).group(0)
+    assert 'data-webgl="yes"' in body and 'data-drawn="yes"' in body
+    assert int(re.search(r'data-triangles="(\d+)"', body).group(1)) == len(obj.faces) + len(faces)
+    shot = tmp_path / "shot.png"
+    subprocess.run([exe, *flags, "--window-size=800,600", f"--screenshot={shot}", page.as_uri()],
+                   capture_output=True, timeout=120)
+    from PIL import Image
+
+    a = np.asarray(Image.open(shot).convert("RGB"), dtype=np.float64)[200:]  # below the header: the canvas
+    assert a.shape[1] == 800 and a.std() > 10  # the meshes were painted, not a blank canvas

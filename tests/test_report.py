@@ -7,9 +7,7 @@ from __future__ import annotations
 
 import base64
 import io
-import os
 import re
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -123,20 +121,8 @@ def test_bench_report_cli_errors(tmp_path):
     assert r.returncode == 2 and "--per-object" in r.stderr
 
 
-def _browser() -> str:
-    exe = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
-    if exe is None:
-        if os.environ.get("DGTR_CI") == "1":
-            pytest.fail("no headless browser: .ci/run installs Debian's chromium")
-        pytest.skip("no chromium on this machine (apt-get install chromium)")
-    return exe
-
-
-def test_report_renders_in_a_real_browser(report_page, tmp_path):
-    exe = _browser()
-    flags = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-             "--disable-background-networking", "--disable-component-update", "--disable-sync",
-             f"--user-data-dir={tmp_path / 'profile'}"]
+def test_report_renders_in_a_real_browser(report_page, tmp_path, headless_browser):
+    exe, flags = headless_browser
     url = report_page.as_uri()
     dom = subprocess.run([exe, *flags, "--dump-dom", url], capture_output=True, text=True, timeout=120).stdout
     body = re.search(r"<body[^>]*>", dom).group(0)

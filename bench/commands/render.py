@@ -29,6 +29,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "headless), else matplotlib")
     p.add_argument("--out", type=output_path, default=None, metavar="DIR",
                    help="folder for the PNGs (default RUN_DIR/pictures)")
+    p.add_argument("--interactive", action="store_true",
+                   help="instead of PNGs, one offline HTML page per method and object: the grasps in 3-D "
+                   "(WebGL; drag to orbit, wheel to zoom, a button per grasp coloured by its outcome); "
+                   "--per-object K grasps each (default 8)")
     r = p.add_argument_group("rollout (--rollout)")
     r.add_argument("--rollout", action="store_true", help="draw one grasp's hold, direction by direction")
     r.add_argument("--method", default=None, help="the method label (--rollout)")
@@ -87,10 +91,12 @@ def run(args: argparse.Namespace) -> int:
                                         f"{r.run_held.astype(int).tolist()})"
         print(f"wrote {png} and {gif}{note}")
         return 0
-    from bench.render.grid import render_grid
-
     methods = _names(args.methods, run_.methods, "methods")
     codes = _names(args.objects, run_.codes, "objects")
+    if args.interactive:
+        return _interactive(run_, methods, codes, out, args.per_object)
+    from bench.render.grid import render_grid
+
     backend = _backend(args.backend)
     out.mkdir(parents=True, exist_ok=True)
     n = 0
@@ -106,4 +112,20 @@ def run(args: argparse.Namespace) -> int:
             n += 1
             print(f"[{n}] wrote {path}", file=sys.stderr)
     print(f"wrote {n} picture(s) in {out}")
+    return 0
+
+
+def _interactive(run_, methods: list[str], codes: list[str], out, per_object: int) -> int:
+    from bench.render.interactive import interactive_page
+
+    n = 0
+    for m in methods:
+        for c in codes:
+            if not run_.has(m, c):
+                print(f"{m} on {c}: no grasps, skipped", file=sys.stderr)
+                continue
+            path = interactive_page(run_, method=m, code=c, per_object=per_object, out=out / f"{m}_{c}.html")
+            n += 1
+            print(f"[{n}] wrote {path} ({path.stat().st_size / 1e6:.1f} MB)", file=sys.stderr)
+    print(f"wrote {n} page(s) in {out}")
     return 0
