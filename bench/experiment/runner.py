@@ -170,6 +170,7 @@ def run_experiment(exp: Experiment, *, out: Path, cache: Path, workers: int | No
     from dgtr.provenance import git_commit
 
     t0 = time.time()
+    commit = git_commit()  # the code that runs; a commit made while it runs is not it
     out = Path(out)
     check_rows(exp)
     trained = train_all(exp, cache=cache, progress=progress, log=log)
@@ -193,6 +194,6 @@ def run_experiment(exp: Experiment, *, out: Path, cache: Path, workers: int | No
                 out.mkdir(parents=True, exist_ok=True)  # a full-form run's folder is elsewhere
                 write_leaderboard(board, out / f"leaderboard_{run.name}.csv", out / f"leaderboard_{run.name}.md")
     rows = table_rows(exp, folders)
-    meta = dict(command=command or " ".join(sys.argv), commit=git_commit(), wall_s=round(time.time() - t0, 1),
+    meta = dict(command=command or " ".join(sys.argv), commit=commit, wall_s=round(time.time() - t0, 1),
                 quick=quick, trainings={n: str(t.folder) for n, t in trained.items()})
     return write_table(exp, rows, check_expectations(exp, rows), out, meta)
