@@ -35,7 +35,9 @@ PUSH = 0.007  # m, along the palm normal (the palm frame's -y), as tests/test_dg
 N_GRASPS = 16
 
 #: the old defaults (before the [learning] issue's faster AB-TTA), spelled out
-OLD = dict(steps=200, lr_joints=5e-3, lr_rotation=1e-3, lr_schedule="constant", nearest_candidates=0, pen_margin=0.0)
+# (moderate_translation=True: the translation frozen, the default until a44bc06, when results/tta_val was made)
+OLD = dict(steps=200, lr_joints=5e-3, lr_rotation=1e-3, lr_schedule="constant", nearest_candidates=0, pen_margin=0.0,
+           moderate_translation=True)
 #: the same computation as OLD, through the exact shortcuts (CloudNeighbours, NearHand)
 EXACT = dict(nearest_candidates=32, pen_margin=0.01)
 SETTINGS = {

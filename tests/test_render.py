@@ -181,7 +181,7 @@ def test_interactive_page_holds_the_posed_hands_and_draws_in_a_browser(tmp_path,
     page = interactive_page(run, method="dgtr", code=MUG, per_object=3, out=tmp_path / "mug.html")
     text = page.read_text()
     data = json.loads(re.search(r'<script type="application/json" id="grasp-data">(.*?)</script>', text,
-                                re.S).group(1).replace("<\\/", "</"))
+                                re.S).group(1))
     grasps, rows = run.grasps("dgtr", MUG)
     assert [g["index"] for g in data["grasps"]] == [0, 1, 2]
     assert [g["label"] for g in data["grasps"]] == [outcome_of(r)[0] for r in rows[:3]]
@@ -201,6 +201,11 @@ def test_interactive_page_holds_the_posed_hands_and_draws_in_a_browser(tmp_path,
     body = re.search(r"<body[^>]*>", dom).group(0)
     assert 'data-webgl="yes"' in body and 'data-drawn="yes"' in body
     assert int(re.search(r'data-triangles="(\d+)"', body).group(1)) == len(obj.faces) + len(faces)
+    dom = subprocess.run([exe, *flags, "--dump-dom", page.as_uri() + "#all"], capture_output=True, text=True,
+                         timeout=120).stdout  # every grasp at the first one's scale
+    same = sum(g["scale"] == data["grasps"][0]["scale"] and g["vertices"] is not None for g in data["grasps"])
+    body = re.search(r"<body[^>]*>", dom).group(0)
+    assert int(re.search(r'data-triangles="(\d+)"', body).group(1)) == len(obj.faces) + same * len(faces)
     shot = tmp_path / "shot.png"
     subprocess.run([exe, *flags, "--window-size=800,600", f"--screenshot={shot}", page.as_uri()],
                    capture_output=True, timeout=120)
@@ -208,3 +213,24 @@ def test_interactive_page_holds_the_posed_hands_and_draws_in_a_browser(tmp_path,
 
     a = np.asarray(Image.open(shot).convert("RGB"), dtype=np.float64)[200:]  # below the header: the canvas
     assert a.shape[1] == 800 and a.std() > 10  # the meshes were painted, not a blank canvas
+
+
+def test_interactive_page_lists_a_hand_too_far_to_store(tmp_path):
+    """A diverged method's hand metres away once aborted the whole command."""
+    import re
+    import shutil
+
+    from bench.render.interactive import interactive_page
+
+    run = tmp_path / "run"
+    (run / "predictions" / "dgtr").mkdir(parents=True)
+    for name in ("manifest.json", "grasps.csv"):
+        shutil.copy(CI / name, run / name)
+    with np.load(CI / "predictions" / "dgtr" / f"{MUG}.npz") as z:
+        arrays = dict(z)
+    arrays["translation"][1] = [2.0, 0.0, 0.0]  # m
+    np.savez(run / "predictions" / "dgtr" / f"{MUG}.npz", **arrays)
+    text = interactive_page(run, method="dgtr", code=MUG, per_object=3, out=tmp_path / "p.html").read_text()
+    data = json.loads(re.search(r'id="grasp-data">(.*?)</script>', text, re.S).group(1))
+    assert [g["vertices"] is None for g in data["grasps"]] == [False, True, False]
+    assert "not drawn" in data["grasps"][1]["label"]

@@ -7,7 +7,8 @@ draw), its ``grasps.csv`` outcome label and colour (:func:`~bench.render.outcome
 Vertices are stored as int16 multiples of :data:`QUANTUM` metres (0.05 mm: far below a
 mesh's own resolution) and base64-encoded; the hand's faces are the same for every grasp
 and are stored once. ``view3d.js`` draws it with plain WebGL (drag: orbit, wheel: zoom,
-a grasp's button or the arrow keys: that grasp, "all": every grasp at once).
+a grasp's button or the arrow keys: that grasp, "all": every grasp at the shown grasp's
+scale). A hand beyond the stored range (a diverged method's) is listed but not drawn.
 
     path = interactive_page("runs/x", method="dgtr", code="proc-mug-101", out="mug.html")
 """
@@ -31,6 +32,7 @@ __all__ = ["interactive_page", "QUANTUM"]
 
 #: metres per int16 step of the stored vertices (range +-1.6 m)
 QUANTUM = 5e-5
+_RANGE = QUANTUM * np.iinfo(np.int16).max
 
 
 def _b64(a: np.ndarray) -> str:
@@ -40,8 +42,8 @@ def _b64(a: np.ndarray) -> str:
 def _quantised(vertices: np.ndarray, *, what: str) -> str:
     q = np.round(np.asarray(vertices, np.float64) / QUANTUM)
     if np.abs(q).max(initial=0) > np.iinfo(np.int16).max:
-        raise ValueError(f"{what}: a vertex is more than {QUANTUM * np.iinfo(np.int16).max:.2f} m from the "
-                         "object's origin; the 3-D view cannot store it")
+        raise ValueError(f"{what}: a vertex is more than {_RANGE:.2f} m from the object's origin; the 3-D view "
+                         "cannot store it")
     return _b64(q.astype("<i2").reshape(-1))
 
 
@@ -69,7 +71,10 @@ def page_data(run: RunFolderView, *, method: str, code: str, per_object: int = 1
                 m = hand.visual_mesh(hand.all_body_poses(grasps[i:i + 1])[0])  # object frame, metres
             if hand_faces is None:
                 hand_faces = np.asarray(m.faces)
-            entry["vertices"] = _quantised(m.vertices, what=f"{method} on {code}, grasp {i}")
+            try:
+                entry["vertices"] = _quantised(m.vertices, what=f"{method} on {code}, grasp {i}")
+            except ValueError:  # a hand metres away (a diverged method): listed, not drawn
+                entry["label"] += f" (not drawn: more than {_RANGE:.2f} m away)"
         out.append(entry)
     if hand_faces is None:
         hand_faces = np.zeros((0, 3), np.int64)
@@ -109,7 +114,7 @@ def interactive_page(run_dir, *, method: str, code: str, out, per_object: int = 
     data = page_data(run, method=method, code=code, per_object=per_object, indices=indices)
     script = resources.files("bench.render").joinpath("view3d.js").read_text()
     text = _PAGE.format(title=html.escape(f"{method} on {code}"), run=html.escape(str(run.root)),
-                        data=json.dumps(data).replace("</", "<\\/"), script=script)
+                        data=json.dumps(data).replace("<", "\\u003c"), script=script)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)

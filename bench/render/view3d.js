@@ -1,7 +1,7 @@
 // The interactive 3-D view of bench render --interactive (bench/render/interactive.py writes
 // the data this reads from the page's <script id="grasp-data">). Plain WebGL 1, no library:
 // the page works offline. Drag to orbit, wheel to zoom, a grasp's button (or the arrow keys)
-// to show it, "all" to overlay every grasp.
+// to show it, "all" (or opening the page as ...html#all) to overlay every grasp at its scale.
 (function () {
   "use strict";
   const data = JSON.parse(document.getElementById("grasp-data").textContent);
@@ -80,7 +80,9 @@
   const hands = data.grasps.map(g => g.vertices ? mesh(g.vertices, handFaces.faces, data.quantum) : null);
 
   // camera: orbit about the origin (the object's frame)
-  let yaw = 0.6, pitch = 0.35, dist = data.radius * 3.2, current = 0, all = false;
+  // the page opened as ...html#all starts with every grasp shown
+  let yaw = 0.6, pitch = 0.35, dist = data.radius * 3.2, current = 0, all = location.hash === "#all";
+  document.getElementById("all").checked = all;
   function perspective(fovy, aspect, near, far) {
     const f = 1 / Math.tan(fovy / 2), r = 1 / (near - far);
     return [f / aspect, 0, 0, 0, 0, f, 0, 0, 0, 0, (far + near) * r, -1, 0, 0, 2 * far * near * r, 0];
@@ -123,12 +125,14 @@
     const v = view();
     gl.uniformMatrix4fv(un.mvp, false, multiply(perspective(0.8, w / h, dist / 50, dist * 10), v.m));
     gl.uniform3fv(un.eye, v.eye);
-    const shown = all ? data.grasps.map((_, i) => i) : [current];
+    // "all": the grasps at the shown grasp's scale (the object is drawn at one scale)
+    const shown = all ? data.grasps.map((g, i) => i).filter(i => data.grasps[i].scale === data.grasps[current].scale)
+      : [current];
     let triangles = drawMesh(obj, objFaces, data.object.colour, data.grasps[current].scale);
     for (const i of shown) if (hands[i]) triangles += drawMesh(hands[i], handFaces, data.grasps[i].colour, 1.0);
     body.dataset.triangles = String(triangles);
     const g = data.grasps[current];
-    document.getElementById("status").textContent = all ? `all ${data.grasps.length} grasps` :
+    document.getElementById("status").textContent = all ? `all ${shown.length} grasps at scale ${g.scale}` :
       `grasp #${g.index} (scale ${g.scale}): ${g.label}`;
   }
 

@@ -220,6 +220,10 @@ def check_method_options(spec: str, options: dict | None = None) -> type[GraspMe
     cls = get_method_class(spec)
     options = dict(options or {})
     if spec.startswith(FILE_PREFIX):
+        if "path" in options:
+            raise MethodUsageError(f"method {spec!r}: the path is the spec itself; drop the path option")
+        if not spec[len(FILE_PREFIX):]:
+            raise MethodUsageError("method 'file:': give the predictions' path, file:PATH")
         options = {"path": spec[len(FILE_PREFIX):], **options}
     if spec.startswith(CONTROL_PREFIX) and split_control(spec)[1] is not None:
         options = _control_value(spec, cls, options)
@@ -253,11 +257,6 @@ def build_method(spec: str, options: dict | None = None, *, dataset=None) -> Gra
     unknown option is an error naming the accepted ones). ``dataset`` goes to methods
     that declare ``needs_dataset``."""
     options = dict(options or {})
-    if spec.startswith(FILE_PREFIX):
-        if "path" in options:
-            raise MethodUsageError(f"method {spec!r}: the path is the spec itself; drop the path option")
-        if not spec[len(FILE_PREFIX):]:
-            raise MethodUsageError("method 'file:': give the predictions' path, file:PATH")
     cls = check_method_options(spec, options)
     if spec.startswith(FILE_PREFIX):
         options = {"path": spec[len(FILE_PREFIX):], **options}

@@ -105,7 +105,7 @@ def val_object():
 
 #: the defaults before the [learning] issue's faster AB-TTA, through TTAConfig's fields
 OLD_TTA = dict(steps=200, lr_joints=5e-3, lr_rotation=1e-3, lr_schedule="constant", nearest_candidates=0,
-               pen_margin=0.0)
+               pen_margin=0.0, moderate_translation=True)
 
 
 @pytest.mark.parametrize("setting", ["old_default", "new_default"])
