@@ -162,6 +162,13 @@ def test_method_arg_booleans_are_booleans():
             prefixed_options(bad, TTAConfig, method="dgtr", others="")
     with pytest.raises(MethodError, match="tta: expected a bool, got 'no'"):
         build_method("dgtr", dict(tta="no"))
+    # the file: spec's own checks hold without building it too (bench experiment's row check)
+    from dgtr.learning.registry import check_method_options
+
+    with pytest.raises(MethodError, match="give the predictions' path"):
+        check_method_options("file:", {})
+    with pytest.raises(MethodError, match="drop the path option"):
+        check_method_options("file:a.npz", {"path": "b"})
 
 
 def test_bench_run_refuses_bad_method_lines(fixture_root, tmp_path, capsys):

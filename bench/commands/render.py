@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from bench.arguments import output_path, positive_int
 
@@ -94,38 +95,38 @@ def run(args: argparse.Namespace) -> int:
     methods = _names(args.methods, run_.methods, "methods")
     codes = _names(args.objects, run_.codes, "objects")
     if args.interactive:
-        return _interactive(run_, methods, codes, out, args.per_object)
+        from bench.render.interactive import interactive_page
+
+        def write(m: str, c: str) -> Path:
+            return interactive_page(run_, method=m, code=c, per_object=args.per_object, out=out / f"{m}_{c}.html")
+
+        return _each_pair(run_, methods, codes, out, write, "page")
     from bench.render.grid import render_grid
 
     backend = _backend(args.backend)
     out.mkdir(parents=True, exist_ok=True)
+
+    def draw(m: str, c: str) -> Path:
+        image = render_grid(run_, method=m, code=c, per_object=args.per_object, size=args.size or 256,
+                            backend=backend)
+        path = out / f"{m}_{c}.png"
+        Image.fromarray(image).save(path, optimize=True)
+        return path
+
+    return _each_pair(run_, methods, codes, out, draw, "picture")
+
+
+def _each_pair(run_, methods: list[str], codes: list[str], out, write, what: str) -> int:
+    """``write(method, code) -> path`` for every pair with grasps in the run (the others
+    skipped, said on stderr), with a progress line each."""
     n = 0
     for m in methods:
         for c in codes:
             if not run_.has(m, c):
                 print(f"{m} on {c}: no grasps, skipped", file=sys.stderr)
                 continue
-            image = render_grid(run_, method=m, code=c, per_object=args.per_object, size=args.size or 256,
-                                backend=backend)
-            path = out / f"{m}_{c}.png"
-            Image.fromarray(image).save(path, optimize=True)
-            n += 1
-            print(f"[{n}] wrote {path}", file=sys.stderr)
-    print(f"wrote {n} picture(s) in {out}")
-    return 0
-
-
-def _interactive(run_, methods: list[str], codes: list[str], out, per_object: int) -> int:
-    from bench.render.interactive import interactive_page
-
-    n = 0
-    for m in methods:
-        for c in codes:
-            if not run_.has(m, c):
-                print(f"{m} on {c}: no grasps, skipped", file=sys.stderr)
-                continue
-            path = interactive_page(run_, method=m, code=c, per_object=per_object, out=out / f"{m}_{c}.html")
+            path = write(m, c)
             n += 1
             print(f"[{n}] wrote {path} ({path.stat().st_size / 1e6:.1f} MB)", file=sys.stderr)
-    print(f"wrote {n} page(s) in {out}")
+    print(f"wrote {n} {what}(s) in {out}")
     return 0

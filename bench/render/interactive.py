@@ -60,15 +60,17 @@ def page_data(run: RunFolderView, *, method: str, code: str, per_object: int = 1
     wide = len(mesh.vertices) > np.iinfo(np.uint16).max
     hand = HandModel(n_surface_points=16, dtype=torch.float64)
     valid = grasps.valid_mask().numpy()
+    picked = pick_grasps(len(grasps), per_object=per_object, indices=indices)
+    with torch.no_grad():
+        poses = hand.all_body_poses(grasps[torch.as_tensor(picked)])  # every picked grasp's links at once
     hand_faces, out = None, []
-    for i in pick_grasps(len(grasps), per_object=per_object, indices=indices):
+    for k, i in enumerate(picked):
         label, colour = outcome_of(rows[i])
         entry = dict(index=int(rows[i].get("grasp_index", i)), label=label, css=colour,
                      colour=[c / 255 for c in hex_rgb(colour)], scale=float(f"{float(grasps.scale[i]):.6g}"),
                      vertices=None)
         if valid[i]:
-            with torch.no_grad():
-                m = hand.visual_mesh(hand.all_body_poses(grasps[i:i + 1])[0])  # object frame, metres
+            m = hand.visual_mesh(poses[k])  # object frame, metres
             if hand_faces is None:
                 hand_faces = np.asarray(m.faces)
             try:

@@ -54,16 +54,14 @@ def prefixed_options(fields: dict, config_cls: type, *, method: str, others: str
     method's settings (e.g. its test-time adaptation's) given as method options; an unknown
     option (``others``: the method's other options, for the message) or a bad value raises
     :class:`MethodError` naming it."""
-    types = {f"{prefix}{f.name}": f.type if isinstance(f.type, str) else getattr(f.type, "__name__", "")
-             for f in dataclasses.fields(config_cls)}
-    known = {f"{prefix}{f.name}": f.name for f in dataclasses.fields(config_cls)}
+    known = {f"{prefix}{f.name}": f for f in dataclasses.fields(config_cls)}
     unknown = sorted(set(fields) - set(known))
     if unknown:
         raise MethodError(f"{method}: unknown option(s) {unknown}; the options are {others} and "
                           f"{', '.join(sorted(known))}")
-    values = {}
-    for key, value in fields.items():
-        values[known[key]] = typed(value, types[key], where=f"{method}: {key}")
+    values = {known[k].name: typed(v, known[k].type if isinstance(known[k].type, str) else
+                                   getattr(known[k].type, "__name__", ""), where=f"{method}: {k}")
+              for k, v in fields.items()}
     try:
         return config_cls(**values)
     except (TypeError, ValueError) as e:

@@ -215,6 +215,12 @@ def check_method_options(spec: str, options: dict | None = None) -> type[GraspMe
     naming the accepted ones), the values of its ``bool`` / ``int`` / ``float`` / ``str``
     parameters against their annotations, then the class's own
     :meth:`~dgtr.learning.method.GraspMethod.check_options`. Returns the class."""
+    return _checked(spec, options)[0]
+
+
+def _checked(spec: str, options: dict | None) -> tuple[type[GraspMethod], dict]:
+    """:func:`check_method_options`'s work: ``(class, the constructor's options)``, the
+    ``file:`` path and a ``control:NAME=VALUE``'s value among them."""
     from dgtr.learning.method import typed
 
     cls = get_method_class(spec)
@@ -249,19 +255,14 @@ def check_method_options(spec: str, options: dict | None = None) -> type[GraspMe
                 except MethodError as e:  # a bad value on the command line: a usage error
                     raise MethodUsageError(f"method {spec!r}: {e}") from None
     cls.check_options({k: v for k, v in options.items() if k not in accepted})
-    return cls
+    return cls, options
 
 
 def build_method(spec: str, options: dict | None = None, *, dataset=None) -> GraspMethod:
     """Instantiate ``spec`` with ``options`` (its constructor's keyword arguments; an
     unknown option is an error naming the accepted ones). ``dataset`` goes to methods
     that declare ``needs_dataset``."""
-    options = dict(options or {})
-    cls = check_method_options(spec, options)
-    if spec.startswith(FILE_PREFIX):
-        options = {"path": spec[len(FILE_PREFIX):], **options}
-    if spec.startswith(CONTROL_PREFIX) and split_control(spec)[1] is not None:
-        options = _control_value(spec, cls, options)
+    cls, options = _checked(spec, options)
     kwargs = dict(options)
     if cls.needs_dataset:
         if dataset is None:

@@ -61,8 +61,6 @@ class DGTRMethod(LearnedMethod):
 
         self.tta_config = prefixed_options(tta_fields, TTAConfig, method=self.name,
                                            others="checkpoint, tta, top_k, device")
-        if not isinstance(tta, bool):
-            raise MethodError(f"tta: expected true or false, got {tta!r}")
         if top_k is not None and (not isinstance(top_k, int) or top_k < 1):
             raise MethodError(f"top_k: expected a positive integer or None, got {top_k!r}")
         super().__init__(checkpoint=checkpoint, device=device)
