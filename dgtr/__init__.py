@@ -8,10 +8,10 @@ package before torch; measurements and limits: ``docs/reproducibility.md``.
 
 It also sets ``THP_MEM_ALLOC_ENABLE=1`` unless the environment sets it: PyTorch then asks
 for transparent huge pages on its CPU allocations of 2 MB and more. Fresh memory is
-touched page by page, and on this project's machines a 4 KB page fault costs about 2 us:
-a DSMT training step (batch 32, one thread) spent a third of its time faulting in the
-encoder's and the chamfer's large temporaries (4.3 -> 2.9 CPU-s with it; the values are
-the same, only where the memory comes from changes). It must precede torch's first large
+touched page by page, and on this project's machines page faults are slow: a DSMT training
+step (batch 32, one thread) went from 4.19 to 2.81 CPU-s with it, faulting in the encoder's
+and the chamfer's large temporaries less (the values are the same, only where the memory
+comes from changes). It must precede torch's first large
 allocation. Measured in ``results/README.md``, "Huge pages".
 """
 import os as _os

@@ -86,7 +86,7 @@ generalised one.
   default, ``moderate_translation=False``, gives the translation the full step
   (``beta_t`` ignored): on 51 validation objects the shipped network's grasps refined
   without moderation held more often (success_any 41.5 against 36.0 with the frozen
-  translation; paired over objects +5.5 points, 95% interval [2.6, 8.8]; better on 28
+  translation; paired over objects +5.5 points, 95% interval [2.2, 8.6]; better on 28
   objects, worse on 10) and penetrated less (0.36 against 0.45 cm):
   ``results/tta_moderation/``. ``tta_moderate_translation=true`` restores the paper's.
 - Joints are clamped into their limits after every step (:func:`dgtr.hand.joints.clamp_joints`).
