@@ -230,6 +230,22 @@ def test_gradients_reach_every_parameter():
     assert all(n.startswith("decoder.layers.0.") for n in zero), zero
 
 
+@pytest.mark.parametrize("value_pos", [False, True])
+def test_value_pos_lets_cross_attention_read_where_the_points_are(value_pos):
+    """Memory tokens with one shared feature: without ``value_pos`` every value is the same,
+    so the decoder's output cannot depend on the tokens' positions; with it, it must."""
+    from dgtr.model.transformer import TransformerDecoder
+    torch.manual_seed(0)
+    dec = TransformerDecoder(n_layers=2, d_model=16, n_heads=2, ffn=16, dropout=0.0, value_pos=value_pos).eval()
+    memory = torch.randn(1, 1, 16).expand(2, 8, 16)  # the same feature at every token, both items
+    memory_pos = torch.randn(2, 8, 16)  # the items' tokens lie in different places
+    query_pos = torch.randn(1, 3, 16).expand(2, 3, 16)
+    with torch.no_grad():
+        out = dec(torch.zeros(2, 3, 16), memory, memory_pos, query_pos)[-1]
+    gap = float((out[0] - out[1]).abs().max())
+    assert (gap > 1e-2) if value_pos else (gap < 1e-5), gap
+
+
 # ---------------------------------------------------------------- config and input checks
 
 def test_config_round_trip_through_json():
@@ -238,6 +254,7 @@ def test_config_round_trip_through_json():
     assert DGTRConfig.from_dict(d) == cfg
     assert DGTRConfig.from_dict({}) == DGTRConfig()
     assert DGTRConfig().sa_centroids == (1024, 512, 128) and DGTRConfig().n_queries == 16
+    assert DGTRConfig.from_dict({"value_pos": True}).value_pos and not DGTRConfig().value_pos
 
 
 def test_config_refuses_unknown_keys_and_bad_values():

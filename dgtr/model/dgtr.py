@@ -16,7 +16,8 @@ layers ``0 .. L-2`` in ``aux_outputs``). The heads are shared by every decoder l
   the matrix by Gram-Schmidt).
 
 The decoder's input is DETR's: ``tgt`` zeros, ``query_pos`` the learnable query embedding,
-``memory`` the encoder's 128 point features with ``memory_pos`` an MLP of their xyz.
+``memory`` the encoder's 128 point features with ``memory_pos`` an MLP of their xyz
+(added to cross-attention's keys, and with ``value_pos`` to its values too).
 """
 from __future__ import annotations
 
@@ -65,6 +66,7 @@ class DGTRConfig:
     n_heads: int = 4
     ffn: int = 256
     dropout: float = 0.1
+    value_pos: bool = False  # cross-attention values carry the memory's positional embedding (not the paper's)
     n_layers: int = 4
     n_queries: int = 16
     translation_range: float = 0.22  # metres, per axis
@@ -263,7 +265,7 @@ def build_dgtr(config: DGTRConfig) -> DGTR:
     encoder = PointNet2Encoder(n_centroids=c.sa_centroids, k=c.sa_k, mlps=c.sa_mlps, out_channels=c.d_model,
                                batch_norm=c.sa_batch_norm)
     decoder = TransformerDecoder(n_layers=c.n_layers, d_model=c.d_model, n_heads=c.n_heads, ffn=c.ffn,
-                                 dropout=c.dropout)
+                                 dropout=c.dropout, value_pos=c.value_pos)
     return DGTR(encoder, decoder, pos_hidden=c.pos_hidden, n_queries=c.n_queries, d_model=c.d_model,
                 head_hidden=c.head_hidden, translation_range=c.translation_range, rotation=c.rotation,
                 pos_norm=c.pos_norm)

@@ -4,7 +4,10 @@
 the query's positional embedding (``query_pos``, the learnable query embedding) is added
 to the queries and keys of self-attention and to the queries of cross-attention; the
 memory's positional embedding (``memory_pos``) to the keys of cross-attention. Values are
-never position-embedded.
+not position-embedded (DETR's and the official DGTR's decoder), unless ``value_pos``: then
+cross-attention's values are ``memory + memory_pos`` too, so what a query reads from the
+points it attends to includes where they are, not only their (translation-invariant)
+PointNet++ features.
 """
 from __future__ import annotations
 
@@ -23,10 +26,13 @@ class TransformerDecoderLayer(nn.Module):
         n_heads: attention heads (``D`` divisible by it).
         ffn: the FFN's hidden width.
         dropout: on attention weights, the FFN's hidden layer and every residual branch.
+        value_pos: cross-attention's values are ``memory + memory_pos`` (default: ``memory``).
     """
 
-    def __init__(self, d_model: int = 256, n_heads: int = 4, ffn: int = 256, dropout: float = 0.1):
+    def __init__(self, d_model: int = 256, n_heads: int = 4, ffn: int = 256, dropout: float = 0.1,
+                 value_pos: bool = False):
         super().__init__()
+        self.value_pos = bool(value_pos)
         self.self_attn = nn.MultiheadAttention(d_model, n_heads, dropout=dropout, batch_first=True)
         self.cross_attn = nn.MultiheadAttention(d_model, n_heads, dropout=dropout, batch_first=True)
         self.linear1, self.linear2 = nn.Linear(d_model, ffn), nn.Linear(ffn, d_model)
@@ -42,7 +48,8 @@ class TransformerDecoderLayer(nn.Module):
         q = x + query_pos
         tgt = tgt + self.dropout1(self.self_attn(q, q, x, need_weights=False)[0])
         x = self.norm2(tgt)
-        tgt = tgt + self.dropout2(self.cross_attn(x + query_pos, memory + memory_pos, memory,
+        key = memory + memory_pos
+        tgt = tgt + self.dropout2(self.cross_attn(x + query_pos, key, key if self.value_pos else memory,
                                                   need_weights=False)[0])
         x = self.norm3(tgt)
         return tgt + self.dropout3(self.linear2(self.dropout(torch.relu(self.linear1(x)))))
@@ -53,15 +60,17 @@ class TransformerDecoder(nn.Module):
     layer's output (the pre-norm convention: the residual stream is never normalised
     inside the layers).
 
-    Args: ``n_layers`` ``L``, and ``d_model``, ``n_heads``, ``ffn``, ``dropout`` of each layer.
+    Args: ``n_layers`` ``L``, and ``d_model``, ``n_heads``, ``ffn``, ``dropout``, ``value_pos``
+    of each layer.
     """
 
     def __init__(self, n_layers: int = 4, d_model: int = 256, n_heads: int = 4, ffn: int = 256,
-                 dropout: float = 0.1):
+                 dropout: float = 0.1, value_pos: bool = False):
         super().__init__()
         if n_layers < 1:
             raise ValueError(f"TransformerDecoder: n_layers = {n_layers}, need at least 1")
-        self.layers = nn.ModuleList(TransformerDecoderLayer(d_model, n_heads, ffn, dropout) for _ in range(n_layers))
+        self.layers = nn.ModuleList(TransformerDecoderLayer(d_model, n_heads, ffn, dropout, value_pos)
+                                    for _ in range(n_layers))
         self.norm = nn.LayerNorm(d_model)
 
     def forward(self, tgt: torch.Tensor, memory: torch.Tensor, memory_pos: torch.Tensor,
