@@ -10,7 +10,7 @@ from dgtr.grasp import GraspBatch
 from dgtr.hand.joints import JOINT_LOWER, JOINT_UPPER
 from sim_eval.metrics import diversity as D
 from sim_eval.metrics.penetration import eta_np, eta_tb, penetration_cm, penetration_points
-from sim_eval.metrics.q1 import _cone_edges, q1, q1_from_contacts
+from sim_eval.metrics.q1 import _cone_edges, q1, q1_from_contacts, q1_full_hull
 
 from conftest import random_joints, random_rotations
 
@@ -62,6 +62,54 @@ def test_q1_degenerate_and_capped():
     assert 0 < q1_from_contacts(v, v / 0.05) <= 1.0
     # pushing a set of contacts further from the centre raises the torque lever: Q1 changes
     assert q1_from_contacts(p * 2, n) != pytest.approx(q1_from_contacts(p, n))
+
+
+def _random_contact_sets(n: int, seed: int = 0):
+    """Contact sets a hand could make and some it could not: 1-17 contacts on a sphere of
+    random radius with normals tilted off the radial direction, some sets flattened onto a
+    plane or a line (degenerate hulls), some with every normal on one side (origin outside)."""
+    rng = np.random.default_rng(seed)
+    for i in range(n):
+        m = int(rng.integers(1, 18))
+        d = rng.normal(size=(m, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        kind = i % 4
+        if kind == 1:
+            d[:, 2] = 0.0  # a ring: coplanar contacts
+            d /= np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-9)
+        elif kind == 2:
+            d[:, 0] = np.abs(d[:, 0]) + 0.5  # all on one side
+            d /= np.linalg.norm(d, axis=1, keepdims=True)
+        p = d * rng.uniform(0.02, 0.12)
+        n_ = d + (0.0 if kind == 3 else 0.4) * rng.normal(size=(m, 3))
+        yield p, n_ / np.linalg.norm(n_, axis=1, keepdims=True)
+
+
+def test_q1_by_cutting_planes_equals_the_full_hull():
+    """The cutting-plane Q1 (an incremental hull of a growing subset, module doc) is the
+    definition's number: every facet of the whole hull. Zeros and degenerate sets included."""
+    values = []
+    for p, n in _random_contact_sets(200):
+        fast, full = q1_from_contacts(p, n), q1_full_hull(p, n)
+        assert fast == pytest.approx(full, abs=1e-9), (len(p), fast, full)
+        values.append(full)
+    values = np.array(values)
+    assert (values == 0).sum() > 25 and (values > 0).sum() > 50  # both branches exercised
+
+
+def test_q1_by_cutting_planes_equals_the_full_hull_on_the_shared_grasps(shared_sample):
+    """Issue 27's check: equal to qhull's whole hull on every shared DexGraspNet grasp to 1e-6."""
+    from dgtr.data.dexgraspnet import DexGraspNetDataset
+    from dgtr.hand.model import HandModel
+    from sim_eval.metrics.q1 import grasp_contacts
+
+    ds, hand, worst, n = DexGraspNetDataset(shared_sample), HandModel(), 0.0, 0
+    for code in ds.codes:
+        P, N, V = grasp_contacts(hand, ds.load_object(code), ds.grasps(code, dtype=torch.float64))
+        for b in range(len(P)):
+            worst = max(worst, abs(q1_from_contacts(P[b][V[b]], N[b][V[b]]) - q1_full_hull(P[b][V[b]], N[b][V[b]])))
+            n += 1
+    assert n > 1000 and worst < 1e-6, (n, worst)
 
 
 def test_penetration_matches_brute_force(hand64):

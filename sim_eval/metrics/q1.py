@@ -18,6 +18,21 @@ Per grasp (all choices below are the protocol's, written down so a number can be
    e.g. fewer than 7 affinely independent wrenches), when the origin is not strictly
    inside, or when the grasp's Pen (object points inside the hand) is ``>= 5 mm``.
 
+How step 5 is computed (:func:`q1_from_contacts`): not from the whole hull (qhull builds
+thousands of 6-D facets from about 110 wrenches) but by cutting planes on a growing
+subset ``S`` of the wrenches, each added to one incremental qhull hull. ``hull(S)`` lies
+inside ``hull(W)``, so its inscribed ball (radius ``q``, touching its nearest facet, of
+normal ``u``) lies inside ``hull(W)``'s: ``Q1(W) >= q``. If no wrench lies beyond that
+facet's plane (``max_i w_i . u <= q``), the plane supports ``hull(W)`` too and
+``Q1(W) <= q``: so ``Q1(W) = q`` exactly. Otherwise the wrenches farthest along the
+nearest facets' normals join ``S`` and the hull is updated. ``S`` starts as the wrenches
+extreme along the 12 axis directions; while ``hull(S)`` leaves the origin out, the
+wrenches beyond the facets that do so join it. A start or an update qhull refuses, and a
+facet that leaves the origin out with no wrench beyond it, go to the whole hull
+(:func:`q1_full_hull`, the definition), so every zero and every degenerate case is
+decided as before. On the 1,141 shared DexGraspNet grasps the two agree to 1e-15 at
+about a sixth of the CPU (``tests/benchmarks/test_perf_metrics.py``).
+
 Arrays: ``B`` grasps, ``L`` links.
 """
 from __future__ import annotations
@@ -28,7 +43,7 @@ import numpy as np
 import torch
 from scipy.spatial import ConvexHull, QhullError
 
-__all__ = ["q1_from_contacts", "grasp_contacts", "q1", "CONTACT_THRESHOLD", "FRICTION", "N_CONE_EDGES",
+__all__ = ["q1_from_contacts", "q1_full_hull", "grasp_contacts", "q1", "CONTACT_THRESHOLD", "FRICTION", "N_CONE_EDGES",
            "TORQUE_SCALE", "PENETRATION_LIMIT"]
 
 CONTACT_THRESHOLD = 0.01  # m
@@ -97,20 +112,27 @@ def _cone_edges(normals: np.ndarray, mu: float, k: int) -> np.ndarray:
     return -n[:, None] + mu * (np.cos(theta)[None, :, None] * u[:, None] + np.sin(theta)[None, :, None] * v[:, None])
 
 
-def q1_from_contacts(points: np.ndarray, normals: np.ndarray, *, mu: float = FRICTION,
-                     n_edges: int = N_CONE_EDGES, torque_scale: float = TORQUE_SCALE) -> float:
-    """Q1 of one contact set: ``points (M, 3)``, outward ``normals (M, 3)``, object frame.
-
-    Returns a value in ``[0, 1]`` (see module doc for the zero cases).
-    """
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    normals = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
-    if len(points) == 0:
-        return 0.0
+def _wrenches(points: np.ndarray, normals: np.ndarray, mu: float, n_edges: int,
+              torque_scale: float) -> np.ndarray:
+    """``points (M, 3)``, ``normals (M, 3)`` -> ``(M k, 6)`` cone-edge wrenches (no zero wrench)."""
     f = _cone_edges(normals, mu, n_edges).reshape(-1, 3)  # (M k, 3)
     p = np.repeat(points, n_edges, axis=0)
-    w = np.concatenate([f, torque_scale * np.cross(p, f)], axis=1)  # (M k, 6)
-    w = np.concatenate([w, np.zeros((1, 6))])
+    return np.concatenate([f, torque_scale * np.cross(p, f)], axis=1)
+
+
+def _as_contacts(points, normals) -> tuple[np.ndarray, np.ndarray]:
+    return (np.asarray(points, dtype=np.float64).reshape(-1, 3),
+            np.asarray(normals, dtype=np.float64).reshape(-1, 3))
+
+
+def q1_full_hull(points: np.ndarray, normals: np.ndarray, *, mu: float = FRICTION,
+                 n_edges: int = N_CONE_EDGES, torque_scale: float = TORQUE_SCALE) -> float:
+    """Q1 of one contact set by the definition: every facet of the wrenches' hull.
+    ``points (M, 3)``, outward ``normals (M, 3)``, object frame; a value in ``[0, 1]``."""
+    points, normals = _as_contacts(points, normals)
+    if len(points) == 0:
+        return 0.0
+    w = np.concatenate([_wrenches(points, normals, mu, n_edges, torque_scale), np.zeros((1, 6))])
     try:
         # "Q0": no pre-merging of facets. Same Q1 as the 6-D default "Qx" on the shared
         # grasps (identical to 1e-12) at ~1.7x the speed.
@@ -118,9 +140,63 @@ def q1_from_contacts(points: np.ndarray, normals: np.ndarray, *, mu: float = FRI
     except (QhullError, ValueError):  # degenerate: flat in some wrench direction
         return 0.0
     offsets = hull.equations[:, -1]  # n . x + offset <= 0 inside, |n| = 1
-    if not (offsets < -1e-12).all():
+    if not (offsets < -_INSIDE).all():
         return 0.0
     return float(min(1.0, (-offsets).min()))
+
+
+#: the origin counts as strictly inside a facet's half-space beyond this distance
+_INSIDE = 1e-12
+#: facets checked per cutting-plane round (the nearest ones): 8 is the fastest of 1, 8, 32
+#: on the shared grasps
+_ROUND_FACETS = 8
+_AXES = np.concatenate([np.eye(6), -np.eye(6)])  # (12, 6)
+
+
+def q1_from_contacts(points: np.ndarray, normals: np.ndarray, *, mu: float = FRICTION,
+                     n_edges: int = N_CONE_EDGES, torque_scale: float = TORQUE_SCALE) -> float:
+    """Q1 of one contact set: ``points (M, 3)``, outward ``normals (M, 3)``, object frame.
+
+    Returns a value in ``[0, 1]`` (see module doc for the zero cases): the same number as
+    :func:`q1_full_hull`, by cutting planes on an incremental hull (module doc).
+    """
+    points, normals = _as_contacts(points, normals)
+    if len(points) == 0:
+        return 0.0
+    w = _wrenches(points, normals, mu, n_edges, torque_scale)  # (n, 6)
+    chosen = np.zeros(len(w), dtype=bool)
+    chosen[np.argmax(w @ _AXES.T, axis=0)] = True
+    try:
+        hull = ConvexHull(np.concatenate([np.zeros((1, 6)), w[chosen]]), incremental=True, qhull_options="Q0")
+    except (QhullError, ValueError):  # too few wrenches to span 6-D yet: the definition decides
+        return q1_full_hull(points, normals, mu=mu, n_edges=n_edges, torque_scale=torque_scale)
+    try:
+        while True:
+            eq = hull.equations  # (F, 7): unit normal, offset; n . x + offset <= 0 inside
+            dist = -eq[:, -1]
+            outside = dist <= _INSIDE
+            if outside.any():  # the origin not strictly inside hull(S) yet: grow S past those facets
+                along = w @ eq[outside, :6].T  # (n, f)
+                beyond = along.max(0) > dist[outside] + _INSIDE
+            else:
+                near = np.argsort(dist)[:_ROUND_FACETS]
+                along = w @ eq[near, :6].T  # (n, k)
+                beyond = along.max(0) > dist[near] + _INSIDE
+                if not beyond[0]:  # the nearest facet's plane supports every wrench: exact
+                    return float(min(1.0, dist[near[0]]))
+            if not beyond.any():  # no wrench beyond a facet that leaves the origin out: the definition decides
+                break
+            new = np.unique(np.argmax(along[:, beyond], axis=0))
+            new = new[~chosen[new]]
+            if len(new) == 0:  # rounding: the definition decides
+                break
+            chosen[new] = True
+            hull.add_points(w[new])
+    except (QhullError, ValueError):
+        pass
+    finally:
+        hull.close()
+    return q1_full_hull(points, normals, mu=mu, n_edges=n_edges, torque_scale=torque_scale)
 
 
 def q1(hand, obj, grasps, *, penetration_m: np.ndarray | None = None, **kw) -> np.ndarray:

@@ -1,12 +1,13 @@
 """Metric benchmarks (pytest-benchmark); measure with ``--benchmark-enable``.
 
 Q1 per grasp splits into finding the contacts (batched torch, exact object distance)
-and the 6-D convex hull (qhull, one grasp at a time).
+and the 6-D convex hull (qhull, one grasp at a time): the whole hull (the definition,
+``q1_full_hull``) or cutting planes on an incremental one (``q1_from_contacts``, the judge's).
 """
 import numpy as np
 import pytest
 
-from sim_eval.metrics.q1 import grasp_contacts, q1_from_contacts
+from sim_eval.metrics.q1 import grasp_contacts, q1_from_contacts, q1_full_hull
 
 
 
@@ -27,12 +28,14 @@ def test_q1_contacts_32_grasps(benchmark, mug, hand32):
 
 
 @pytest.mark.benchmark(group="q1")
-def test_q1_hull_32_grasps(benchmark, mug, hand32):
+@pytest.mark.parametrize("hull", ["full", "cutting-planes"])
+def test_q1_hull_32_grasps(benchmark, mug, hand32, hull):
     obj, g = mug
     P, N, V = grasp_contacts(hand32, obj, g)
+    fn = q1_full_hull if hull == "full" else q1_from_contacts
 
     def hulls():
-        return [q1_from_contacts(P[b][V[b]], N[b][V[b]]) for b in range(len(P))]
+        return [fn(P[b][V[b]], N[b][V[b]]) for b in range(len(P))]
 
     q = benchmark.pedantic(hulls, rounds=3, iterations=1)
     assert np.mean(np.array(q) > 0) > 0.9
