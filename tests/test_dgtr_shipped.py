@@ -4,13 +4,20 @@ from __future__ import annotations
 
 import json
 
+import pytest
 import torch
 
 from dgtr.model.config import TrainConfig
 from dgtr.model.method import SHIPPED_CHECKPOINT, DGTRMethod, load_dgtr
 
 
-def test_shipped_checkpoint_is_complete_and_small():
+#: issue 23's second retrain, shipped beside the default (its TRAINING.md)
+FULL23 = SHIPPED_CHECKPOINT.parent / "dgtr_mini_full23"
+
+
+@pytest.mark.parametrize("checkpoint", [SHIPPED_CHECKPOINT, FULL23], ids=["default", "full23"])
+def test_shipped_checkpoint_is_complete_and_small(checkpoint):
+    SHIPPED_CHECKPOINT = checkpoint
     files = {p.name: p.stat().st_size for p in SHIPPED_CHECKPOINT.iterdir()}
     assert {"config.json", "weights.pt", "config.toml", "losses.csv", "TRAINING.md"} <= set(files)
     assert files["weights.pt"] < 20 * 2**20  # the issue's limit
@@ -40,3 +47,18 @@ def test_shipped_checkpoint_predicts_valid_grasps():
         assert float(g.translation.abs().max()) <= cfg.model.translation_range + 1e-6
     star = DGTRMethod(top_k=4, tta_steps=3).predict(obs[:1], seed=0)[0]
     assert len(star) == 4 and bool(star.valid_mask().all())
+
+
+def test_the_retrained_network_predicts_different_grasps_for_different_objects():
+    """Issue 23: the second retrain's raw palms move with the object. Per query, the spread
+    of its palm across the first 4 mini:test objects: 4.8 cm for this checkpoint, 2.0 for
+    the default (``dgtr_mini``, which this bound fails), 0 for an object-blind network."""
+    from dgtr.data.specs import open_dataset
+    from bench.evaluate import observations
+
+    ds, method, palms = open_dataset("mini:test"), DGTRMethod(checkpoint=str(FULL23), tta=False), []
+    for code in ds.codes[:4]:
+        obs = observations(code, ds.load_object(code), ds.grasps(code, dtype=torch.float64).scale.numpy()[:1], seed=0)
+        palms.append(method.predict(obs, seed=0)[0].translation.float())  # (N, 3)
+    spread = torch.stack(palms).std(0).norm(dim=-1).mean()  # per query, across the 4 objects
+    assert float(spread) > 0.03, float(spread)
