@@ -53,12 +53,20 @@ def test_train_ship_and_run_the_new_method(centroid, fixture3, tmp_path, capsys)
     run = tmp_path / "runs" / "centroid"
     args = ["train", "centroid", "--set", f'train.dataset="dexgraspnet:{fixture3}"', "--set", "train.val_objects=1",
             "--set", "train.steps=40", "--set", "train.batch_size=2", "--set", "train.lr=0.01",
-            "--set", "train.eval_every=10", "--set", "train.checkpoint_every=10", "--set", "train.hand_points=64",
+            "--set", "train.eval_every=10", "--set", "train.checkpoint_every=15", "--set", "train.hand_points=64",
             "--out", str(run)]
     assert main(args) == 0
     rows = list(csv.DictReader((run / "losses.csv").open()))
     assert [int(r["step"]) for r in rows] == [10, 20, 30, 40]
     assert float(rows[-1]["loss"]) < float(rows[0]["loss"]) and rows[-1]["val_consistency"]
+    # every validated step has its weights (checkpoint_every 15 does not divide 10 or 20), so
+    # "best" chooses among all four validation losses
+    saved = {int(p.name.split("-")[1]) for p in (run / "checkpoints").iterdir()}
+    assert {10, 20, 30, 40} <= saved, saved
+    from dgtr.learning.ship import best_step
+
+    losses = {int(r["step"]): float(r["val_loss"]) for r in rows}
+    assert best_step(run) == min(losses, key=lambda s: (losses[s], s))
     shipped = tmp_path / "shipped"
     assert main(["ship", "centroid", str(run), "--out", str(shipped), "--step", "best"]) == 0
     out = tmp_path / "bench"

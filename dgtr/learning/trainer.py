@@ -13,8 +13,8 @@ same way for every method:
   cosine from ``lr`` to ``lr * min_lr_ratio`` over all stages' steps (:meth:`Trainer.lr_at`).
 - **determinism and resume**: the items of step ``s`` are a per-epoch permutation fixed by
   the seed; the global RNG (dropout) and the step's generator (the recipe's draws) are
-  seeded by ``(seed, s)``. A checkpoint (every ``checkpoint_every`` steps, at each stage
-  boundary and at the end) holds the model, the optimiser's tensors, the recipe's state
+  seeded by ``(seed, s)``. A checkpoint (every ``checkpoint_every`` steps, at every
+  validation, at each stage boundary and at the end) holds the model, the optimiser's tensors, the recipe's state
   (:meth:`Recipe.state_tensors`) and the step, in :mod:`dgtr.learning.checkpoint`'s format
   (tensors only, loaded with ``weights_only=True``), so a resumed run takes exactly the
   steps of an uninterrupted one.
@@ -313,13 +313,14 @@ class Trainer:
                     bar.update(1)
                     bar.set_postfix(stage=before.name, loss=f"{terms['loss']:.4f}")
                 boundary = self.step == self.total_steps or self.stage_at(self.step) is not before
+                validated = False
                 if self.step % every == 0 or boundary:
                     row = dict(step=self.step, epoch=self.step / spe, stage=before.name, lr=self.lr_at(self.step - 1),
                                seconds=round(self.seconds, 1), cpu_seconds=round(self.cpu_seconds, 1),
                                **{k: v / n_acc for k, v in acc.items()})
                     if self.step - last_eval >= t.eval_every or boundary:  # at the first row past it
                         row.update(self.validate())
-                        last_eval = self.step
+                        last_eval, validated = self.step, True
                     t0, c0 = time.time(), time.process_time()  # validation is not training time
                     rows.append(row)
                     acc, n_acc = {}, 0
@@ -329,7 +330,10 @@ class Trainer:
                             for k, v in row.items():
                                 if isinstance(v, float) and k != "epoch":
                                     board.add_scalar(k, v, self.step)
-                if self.step % t.checkpoint_every == 0 or boundary:
+                # every validated step keeps its weights too, so ``bench ship --step best``
+                # chooses among all the validation losses, not only those that happen to
+                # fall on a checkpoint_every multiple
+                if self.step % t.checkpoint_every == 0 or boundary or validated:
                     self.save(final=self.step == self.total_steps)
         finally:
             if bar:
