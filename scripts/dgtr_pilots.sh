@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The learning-rate pilots of the shipped DGTR (dgtr/model/weights/dgtr_mini/TRAINING.md):
-# two runs of dgtr/model/configs/mini_full_cpu.toml that differ only in train.lr, each
+# two runs of issue 23's first-retrain recipe (results/dgtr_retrain_23/config.toml, what
+# dgtr/model/configs/mini_full_cpu.toml said until the second retrain) that differ only in train.lr, each
 # the first steps of the final run's schedule (the better one on validation goes on to
 # the end). Then `bench diagnose` of each at a checkpoint, on the 10 validation objects
 # held out of mini:train-full (never mini:test). Usage:
@@ -15,7 +16,7 @@ case "${1:-}" in
   train)
     mkdir -p runs
     for lr in $LRS; do
-      OMP_NUM_THREADS=1 nohup bench train dgtr --config dgtr/model/configs/mini_full_cpu.toml --set train.lr=$lr \
+      OMP_NUM_THREADS=1 nohup bench train dgtr --config results/dgtr_retrain_23/config.toml --set train.lr=$lr \
         --out runs/pilot_lr$lr > runs/pilot_lr$lr.log 2>&1 &
     done ;;
   diagnose)

@@ -1,6 +1,7 @@
 """Each DGTR loss term at the start of training, beside its weight.
 
-A fresh network of the shipped configuration (dgtr/model/configs/mini_full_cpu.toml), the
+A fresh network of issue 23's first-retrain recipe (results/dgtr_retrain_23/config.toml:
+what dgtr/model/configs/mini_full_cpu.toml said until its second retrain), the
 first 32-item batch of mini:train, train mode, the SMPT criterion; the final decoder
 layer's unweighted terms. Run from the repository root:
 
@@ -14,9 +15,11 @@ from dgtr.learning.registry import get_recipe
 from dgtr.learning.trainer import Trainer
 from dgtr.model.config import TrainConfig
 
+CONFIG = "results/dgtr_retrain_23/config.toml"
+
 
 def main() -> None:
-    cfg = TrainConfig.from_toml("dgtr/model/configs/mini_full_cpu.toml").override(["train.dataset=mini:train"])
+    cfg = TrainConfig.from_toml(CONFIG).override(["train.dataset=mini:train"])
     recipe = get_recipe("dgtr")
     tr = Trainer(recipe, cfg, "/tmp/loss_terms_at_init", progress=False, log=lambda _: None)
     tr.model.train()

@@ -67,8 +67,10 @@ def _before():
 
 
 def make_trainer(batch: int, out: Path) -> Trainer:
+    # 10 validation objects, so mini:train keeps 50 training items and a batch of 32 is full
+    # (the config holds out 30 of mini:train-full's 304)
     cfg = TrainConfig.from_toml(CONFIG).override(["train.dataset=mini:train", f"train.batch_size={batch}",
-                                                  "train.threads=0"])
+                                                  "train.val_objects=10", "train.threads=0"])
     return Trainer(get_recipe("dgtr"), cfg, out, progress=False, log=lambda _: None)
 
 
