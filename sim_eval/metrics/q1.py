@@ -30,8 +30,8 @@ extreme along the 12 axis directions; while ``hull(S)`` leaves the origin out, t
 wrenches beyond the facets that do so join it. A start or an update qhull refuses, and a
 facet that leaves the origin out with no wrench beyond it, go to the whole hull
 (:func:`q1_full_hull`, the definition), so every zero and every degenerate case is
-decided as before. On the 1,141 shared DexGraspNet grasps the two agree to 1e-15 at
-about a sixth of the CPU (``tests/benchmarks/test_perf_metrics.py``).
+decided as before. The two agree on every shared DexGraspNet grasp (``tests/test_metrics.py``
+checks 1e-6); the hull step's CPU time: ``tests/benchmarks/test_perf_metrics.py -k hull``.
 
 Arrays: ``B`` grasps, ``L`` links.
 """
@@ -125,6 +125,14 @@ def _as_contacts(points, normals) -> tuple[np.ndarray, np.ndarray]:
             np.asarray(normals, dtype=np.float64).reshape(-1, 3))
 
 
+#: the origin counts as strictly inside a facet's half-space beyond this distance
+_INSIDE = 1e-12
+#: facets checked per cutting-plane round (the nearest ones): 8 is the fastest of 1, 8, 32
+#: on the shared grasps
+_ROUND_FACETS = 8
+_AXES = np.concatenate([np.eye(6), -np.eye(6)])  # (12, 6)
+
+
 def q1_full_hull(points: np.ndarray, normals: np.ndarray, *, mu: float = FRICTION,
                  n_edges: int = N_CONE_EDGES, torque_scale: float = TORQUE_SCALE) -> float:
     """Q1 of one contact set by the definition: every facet of the wrenches' hull.
@@ -132,25 +140,21 @@ def q1_full_hull(points: np.ndarray, normals: np.ndarray, *, mu: float = FRICTIO
     points, normals = _as_contacts(points, normals)
     if len(points) == 0:
         return 0.0
-    w = np.concatenate([_wrenches(points, normals, mu, n_edges, torque_scale), np.zeros((1, 6))])
+    return _q1_whole_hull(_wrenches(points, normals, mu, n_edges, torque_scale))
+
+
+def _q1_whole_hull(w: np.ndarray) -> float:
+    """``w (n, 6)`` wrenches (the zero wrench is added here) -> Q1 from their whole hull."""
     try:
         # "Q0": no pre-merging of facets. Same Q1 as the 6-D default "Qx" on the shared
         # grasps (identical to 1e-12) at ~1.7x the speed.
-        hull = ConvexHull(w, qhull_options="Q0")
+        hull = ConvexHull(np.concatenate([w, np.zeros((1, 6))]), qhull_options="Q0")
     except (QhullError, ValueError):  # degenerate: flat in some wrench direction
         return 0.0
     offsets = hull.equations[:, -1]  # n . x + offset <= 0 inside, |n| = 1
     if not (offsets < -_INSIDE).all():
         return 0.0
     return float(min(1.0, (-offsets).min()))
-
-
-#: the origin counts as strictly inside a facet's half-space beyond this distance
-_INSIDE = 1e-12
-#: facets checked per cutting-plane round (the nearest ones): 8 is the fastest of 1, 8, 32
-#: on the shared grasps
-_ROUND_FACETS = 8
-_AXES = np.concatenate([np.eye(6), -np.eye(6)])  # (12, 6)
 
 
 def q1_from_contacts(points: np.ndarray, normals: np.ndarray, *, mu: float = FRICTION,
@@ -169,7 +173,7 @@ def q1_from_contacts(points: np.ndarray, normals: np.ndarray, *, mu: float = FRI
     try:
         hull = ConvexHull(np.concatenate([np.zeros((1, 6)), w[chosen]]), incremental=True, qhull_options="Q0")
     except (QhullError, ValueError):  # too few wrenches to span 6-D yet: the definition decides
-        return q1_full_hull(points, normals, mu=mu, n_edges=n_edges, torque_scale=torque_scale)
+        return _q1_whole_hull(w)
     try:
         while True:
             eq = hull.equations  # (F, 7): unit normal, offset; n . x + offset <= 0 inside
@@ -196,7 +200,7 @@ def q1_from_contacts(points: np.ndarray, normals: np.ndarray, *, mu: float = FRI
         pass
     finally:
         hull.close()
-    return q1_full_hull(points, normals, mu=mu, n_edges=n_edges, torque_scale=torque_scale)
+    return _q1_whole_hull(w)
 
 
 def q1(hand, obj, grasps, *, penetration_m: np.ndarray | None = None, **kw) -> np.ndarray:
