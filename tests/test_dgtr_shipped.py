@@ -17,18 +17,17 @@ FULL23 = SHIPPED_CHECKPOINT.parent / "dgtr_mini_full23"
 
 @pytest.mark.parametrize("checkpoint", [SHIPPED_CHECKPOINT, FULL23], ids=["default", "full23"])
 def test_shipped_checkpoint_is_complete_and_small(checkpoint):
-    SHIPPED_CHECKPOINT = checkpoint
-    files = {p.name: p.stat().st_size for p in SHIPPED_CHECKPOINT.iterdir()}
+    files = {p.name: p.stat().st_size for p in checkpoint.iterdir()}
     assert {"config.json", "weights.pt", "config.toml", "losses.csv", "TRAINING.md"} <= set(files)
     assert files["weights.pt"] < 20 * 2**20  # the issue's limit
-    doc = json.loads((SHIPPED_CHECKPOINT / "config.json").read_text())
+    doc = json.loads((checkpoint / "config.json").read_text())
     # the config the run dumped is the one the weights were saved with
     # (compared as configs: a field added since the run reads as its default in both)
-    assert TrainConfig.from_toml(SHIPPED_CHECKPOINT / "config.toml") == TrainConfig.from_dict(doc["config"])
+    assert TrainConfig.from_toml(checkpoint / "config.toml") == TrainConfig.from_dict(doc["config"])
     # the run's final weights, or the stage end chosen on validation (bench ship --step)
     total = TrainConfig.from_dict(doc["config"]).train.total_steps
     assert doc["meta"]["trained_steps"] == doc["meta"].get("selected_step", total) <= total
-    state = torch.load(SHIPPED_CHECKPOINT / "weights.pt", weights_only=True)
+    state = torch.load(checkpoint / "weights.pt", weights_only=True)
     assert not any(k.startswith(("optim.", "matching.")) for k in state)  # weights only
 
 
@@ -49,16 +48,29 @@ def test_shipped_checkpoint_predicts_valid_grasps():
     assert len(star) == 4 and bool(star.valid_mask().all())
 
 
-def test_the_retrained_network_predicts_different_grasps_for_different_objects():
-    """Issue 23: the second retrain's raw palms move with the object. Per query, the spread
-    of its palm across the first 4 mini:test objects: 4.8 cm for this checkpoint, 2.0 for
-    the default (``dgtr_mini``, which this bound fails), 0 for an object-blind network."""
-    from dgtr.data.specs import open_dataset
+def _palm_spread(checkpoint) -> float:
+    """Per query, the spread (std, metres) of the raw network's palm across the first 4
+    mini:test objects, averaged over the queries (0 for an object-blind network)."""
     from bench.evaluate import observations
+    from dgtr.data.specs import open_dataset
 
-    ds, method, palms = open_dataset("mini:test"), DGTRMethod(checkpoint=str(FULL23), tta=False), []
+    ds, method, palms = open_dataset("mini:test"), DGTRMethod(checkpoint=str(checkpoint), tta=False), []
     for code in ds.codes[:4]:
         obs = observations(code, ds.load_object(code), ds.grasps(code, dtype=torch.float64).scale.numpy()[:1], seed=0)
         palms.append(method.predict(obs, seed=0)[0].translation.float())  # (N, 3)
-    spread = torch.stack(palms).std(0).norm(dim=-1).mean()  # per query, across the 4 objects
-    assert float(spread) > 0.03, float(spread)
+    return float(torch.stack(palms).std(0).norm(dim=-1).mean())
+
+
+#: the bound between the second retrain (4.8 cm) and the first checkpoint, dgtr_mini (2.0 cm)
+SPREAD_BOUND = 0.03
+
+
+def test_the_retrained_network_predicts_different_grasps_for_different_objects():
+    """Issue 23: the second retrain's raw palms move with the object."""
+    assert _palm_spread(FULL23) > SPREAD_BOUND
+
+
+def test_the_spread_bound_fails_on_the_nearly_object_blind_checkpoint():
+    """The bound above is not one any network passes: dgtr_mini, whose palm ratio is 0.96
+    (object-blind 0.98), stays under it."""
+    assert _palm_spread(SHIPPED_CHECKPOINT.parent / "dgtr_mini") < SPREAD_BOUND
