@@ -10,7 +10,7 @@
 per validation object (``split.json``'s ``val``), both at the benchmark's observation
 cloud (``bench run``'s: 4,096 farthest-point samples, seed 0):
 
-- ``raw``: the shipped DGTR's 16 predictions, before AB-TTA.
+- ``raw``: the first shipped DGTR's (``dgtr_mini``'s) 16 predictions, before AB-TTA.
 - ``push``: the object's first 16 ground-truth grasps, each moved :data:`PUSH` along its
   palm normal into the object.
 
@@ -30,7 +30,9 @@ from pathlib import Path
 import torch
 
 ROOT = Path(__file__).resolve().parents[1]
-SPLIT = ROOT / "dgtr" / "model" / "weights" / "dgtr_mini" / "split.json"
+#: the checkpoint results/tta_moderation/ was made with (the default until issue 23's retrain)
+CHECKPOINT = ROOT / "dgtr" / "model" / "weights" / "dgtr_mini"
+SPLIT = CHECKPOINT / "split.json"
 PUSH = 0.007  # m, along the palm normal (the palm frame's -y), as tests/test_dgtr_tta.py
 N_GRASPS = 16
 
@@ -64,7 +66,7 @@ def starting_grasps() -> dict[str, dict[str, tuple]]:
 
     codes = json.loads(SPLIT.read_text())["val"]
     ds = open_dataset("mini:train")
-    model = DGTRMethod(tta=False)
+    model = DGTRMethod(checkpoint=str(CHECKPOINT), tta=False)
     out = {s: {} for s in STARTS}
     for code in codes:
         obj, gt = ds.load_object(code), ds.grasps(code)

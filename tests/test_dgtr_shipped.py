@@ -1,5 +1,6 @@
-"""The shipped DGTR checkpoint (dgtr/model/weights/dgtr_mini): it loads without pickled
-code, matches its recorded training config, and predicts valid grasps on a test object."""
+"""The shipped DGTR checkpoints (the default, dgtr/model/weights/dgtr_mini_full23, and the
+first one beside it, dgtr_mini): they load without pickled code, match their recorded
+training config, and predict valid grasps on a test object."""
 from __future__ import annotations
 
 import json
@@ -11,11 +12,11 @@ from dgtr.model.config import TrainConfig
 from dgtr.model.method import SHIPPED_CHECKPOINT, DGTRMethod, load_dgtr
 
 
-#: issue 23's second retrain, shipped beside the default (its TRAINING.md)
-FULL23 = SHIPPED_CHECKPOINT.parent / "dgtr_mini_full23"
+#: the first checkpoint, the default before issue 23's second retrain (its TRAINING.md)
+FIRST = SHIPPED_CHECKPOINT.parent / "dgtr_mini"
 
 
-@pytest.mark.parametrize("checkpoint", [SHIPPED_CHECKPOINT, FULL23], ids=["default", "full23"])
+@pytest.mark.parametrize("checkpoint", [SHIPPED_CHECKPOINT, FIRST], ids=["default", "first"])
 def test_shipped_checkpoint_is_complete_and_small(checkpoint):
     files = {p.name: p.stat().st_size for p in checkpoint.iterdir()}
     assert {"config.json", "weights.pt", "config.toml", "losses.csv", "TRAINING.md"} <= set(files)
@@ -66,11 +67,11 @@ SPREAD_BOUND = 0.03
 
 
 def test_the_retrained_network_predicts_different_grasps_for_different_objects():
-    """Issue 23: the second retrain's raw palms move with the object."""
-    assert _palm_spread(FULL23) > SPREAD_BOUND
+    """Issue 23: the default (the second retrain)'s raw palms move with the object."""
+    assert _palm_spread(SHIPPED_CHECKPOINT) > SPREAD_BOUND
 
 
 def test_the_spread_bound_fails_on_the_nearly_object_blind_checkpoint():
     """The bound above is not one any network passes: dgtr_mini, whose palm ratio is 0.96
     (object-blind 0.98), stays under it."""
-    assert _palm_spread(SHIPPED_CHECKPOINT.parent / "dgtr_mini") < SPREAD_BOUND
+    assert _palm_spread(FIRST) < SPREAD_BOUND
