@@ -145,12 +145,16 @@ def q1_full_hull(points: np.ndarray, normals: np.ndarray, *, mu: float = FRICTIO
 
 def _q1_whole_hull(w: np.ndarray) -> float:
     """``w (n, 6)`` wrenches (the zero wrench is added here) -> Q1 from their whole hull."""
+    pts = np.concatenate([w, np.zeros((1, 6))])
     try:
         # "Q0": no pre-merging of facets. Same Q1 as the 6-D default "Qx" on the shared
         # grasps (identical to 1e-12) at ~1.7x the speed.
-        hull = ConvexHull(np.concatenate([w, np.zeros((1, 6))]), qhull_options="Q0")
-    except (QhullError, ValueError):  # degenerate: flat in some wrench direction
-        return 0.0
+        hull = ConvexHull(pts, qhull_options="Q0")
+    except (QhullError, ValueError):
+        try:  # a precision error without merging (QH6115, "concave"): qhull's default merges facets
+            hull = ConvexHull(pts)
+        except (QhullError, ValueError):  # degenerate: flat in some wrench direction
+            return 0.0
     offsets = hull.equations[:, -1]  # n . x + offset <= 0 inside, |n| = 1
     if not (offsets < -_INSIDE).all():
         return 0.0
