@@ -71,16 +71,17 @@ grasps, see ``sim_eval/physics/README.md``):
 - ``kp = 200`` (then at ``timestep = 0.002``) kept: the prototype's ``timestep = 0.001, kp = 1000``
   measured the same 80.0% on the quick subset (controls equal) at twice the steps.
 - ``friction = 3.0`` for DexGraspNet (its PhysX value), ``0.6`` for DexGraspBench.
-- ``early_success_time = 0.1`` s (it was 0.25 s): a held direction
-  stops after 0.1 s of projected rest instead of 0.25 s, about 5 contact time constants
-  (``solref`` 0.02 s). ``bench validate-judge`` on the 1,141 shared grasps and their
-  three controls gave the same per-object, per-direction rates and failure counts in all
-  20 (object, condition) rows at 0.25, 0.1 and 0.05 s (wall 300 / 243 / 145 s, 2 workers,
-  a loaded machine). On 12 ``mini:test`` objects with gt, dgtr, ddg and unidexgrasp (944
-  grasps, TTA off) 0.1 and 0.05 each flipped the same one grasp of 944 (a gt grasp on
-  proc-cylinder-100 that slips in +z late in the full hold) from slipped to held; every
-  other verdict was unchanged. 0.05 would save about another 15% of the steps; 0.1 keeps
-  a margin over the contacts' settling time.
+- ``early_success_time = 0.05`` s (0.25 s until the [harness] issue, 0.1 s until issue
+  27): a held direction stops after 0.05 s of projected rest, 2.5 contact time constants
+  (``solref`` 0.02 s). At 0.1 s, ``bench validate-judge`` on the 1,141 shared grasps and
+  their three controls gave the same per-object, per-direction rates and failure counts
+  in all 20 (object, condition) rows at 0.25, 0.1 and 0.05 s (wall 300 / 243 / 145 s, 2
+  workers, a loaded machine). Issue 27 compared 0.05 with 0.1 grasp by grasp: the same
+  verdict in every one of the 25,806 (grasp, direction) pairs of the shared sample with
+  its controls (4,301 grasps) and of the 13,926 of Table 1's 2,321 ``mini:test`` grasps
+  (every method's predictions re-judged with ``file:``), simulation CPU 112 -> 94 s on
+  the shared run (``sim_eval/physics/README.md``). ``dexgraspbench`` keeps 0.1 s: its
+  agreement with DexGraspBench's evaluator was not re-measured.
 """
 from __future__ import annotations
 
@@ -406,7 +407,7 @@ class Protocol:
     early_exit: bool = True
     lost_contact_time: float = 0.1
     early_success: bool = True
-    early_success_time: float = 0.1
+    early_success_time: float = 0.05
     early_success_margin: float = 0.5
     max_steps_per_grasp: int = 20_000
     max_seconds_per_grasp: float = 60.0
@@ -473,6 +474,7 @@ PRESETS: dict[str, Protocol] = {
         name="dexgraspbench", closing="pregrasp_squeeze", friction=0.6, joint_limits="mjcf",
         object_density=None, object_mass=0.1, settle_time=0.6, close_time=0.4,
         hold_time=2.0, load_per_kg=10.0, max_displacement=0.05, require_contact=False,
+        early_success_time=0.1,
     ),
 }
 
