@@ -14,8 +14,9 @@ Per grasp (all choices below are the protocol's, written down so a number can be
 4. Wrenches ``[f, 10 (p x f)]`` about the object frame's origin (the normalised
    object's centre), plus the zero wrench.
 5. Q1 = the smallest distance from the origin to a facet of the wrenches' convex hull
-   (scipy / qhull), capped at 1. Q1 = 0 when the hull is degenerate (qhull fails,
-   e.g. fewer than 7 affinely independent wrenches), when the origin is not strictly
+   (scipy / qhull), capped at 1. Q1 = 0 when the hull is degenerate (qhull fails with
+   and without facet merging, e.g. fewer than 7 affinely independent wrenches; a
+   precision error without merging alone is retried with it), when the origin is not strictly
    inside, or when the grasp's Pen (object points inside the hand) is ``>= 5 mm``.
 
 How step 5 is computed (:func:`q1_from_contacts`): not from the whole hull (qhull builds
