@@ -9,7 +9,9 @@ default: every variant simulates every grasp twice, the variants alternating obj
 object, and the second pass is timed (``time.process_time``, simulation only: no
 preparation, compilation or Q1). Prints per variant the CPU-s per grasp, the default's
 time over the variant's, success_all, and the share of grasps and of (grasp, direction)
-verdicts equal to the default's. A screen before the grasp-by-grasp check on the whole
+verdicts equal to the default's -- and, when a variant is named ``full`` (e.g.
+``full:early_success=false,early_exit=false``, the full-length hold every shortcut stands
+in for), equal to its. A screen before the grasp-by-grasp check on the whole
 sample (``sim_eval/physics/README.md``), not a substitute for it.
 """
 from __future__ import annotations
@@ -65,12 +67,16 @@ def main(n: int, variants: list[tuple[str, dict]]) -> None:
                         seconds[name] += time.process_time() - t0
                         held[name].append(out["held"])
     base = np.concatenate(held["default"])
+    full = np.concatenate(held["full"]) if "full" in held else None
     for name in protocols:
         h = np.concatenate(held[name])
-        print(f"{name:14s} sim CPU-s/grasp {seconds[name] / len(h):.4f}  "
-              f"{seconds['default'] / seconds[name]:.2f}x  success_all {h.all(1).mean() * 100:.1f}  "
-              f"same verdict {(h.all(1) == base.all(1)).mean() * 100:.1f}%  "
-              f"same directions {(h == base).mean() * 100:.2f}%")
+        line = (f"{name:14s} sim CPU-s/grasp {seconds[name] / len(h):.4f}  "
+                f"{seconds['default'] / seconds[name]:.2f}x  success_all {h.all(1).mean() * 100:.1f}  "
+                f"same verdict {(h.all(1) == base.all(1)).mean() * 100:.1f}%  "
+                f"same directions {(h == base).mean() * 100:.2f}%")
+        if full is not None:
+            line += f"  vs full: {(h.all(1) == full.all(1)).mean() * 100:.1f}% / {(h == full).mean() * 100:.2f}%"
+        print(line)
 
 
 if __name__ == "__main__":

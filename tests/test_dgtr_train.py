@@ -103,6 +103,28 @@ def test_static_matching_uses_the_recorded_assignment(fx, tmp_path):
         assert torch.equal(p, p2.cpu()) and torch.equal(q, q2.cpu())
 
 
+def test_so3_augmentation_only_in_dynamic_matching(fx, tmp_path):
+    """Augmented DMT steps see rotated items; the static stages see the items their matching
+    was recorded on (issue 23: rotated, the recorded assignment is meaningless)."""
+    tr = Trainer(tiny(fx, "train.so3_augment=true", "model.dropout=0.0"), tmp_path / "run", progress=False,
+                 log=lambda s: None)
+    items = tr.batch_of(0)
+    plain = tr.recipe.forward(tr, items, step=None)[1]
+    dmt, smw = tr.stage_at(0), tr.stage_at(3)
+    assert (dmt.name, smw.name) == ("dmt", "smw")
+    tr.recipe.record_matching(tr)
+    for stage, rotated in ((dmt, True), (smw, False)):
+        seen = []
+        real = tr.recipe.forward
+        tr.recipe.forward = lambda *a, **kw: seen.append(real(*a, **kw)[1]) or real(*a, **kw)
+        try:
+            tr.recipe.losses(tr, items, stage=stage, step=3, generator=None, share=slice(None))
+        finally:
+            del tr.recipe.forward
+        same = all(torch.equal(a["points"], b["points"]) for a, b in zip(plain, seen[0]))
+        assert same != rotated, stage.name
+
+
 def test_resume_equals_an_uninterrupted_run(fx, tmp_path):
     cfg = tiny(fx, "train.so3_augment=true")
     full = Trainer(cfg, tmp_path / "a", progress=False, log=lambda s: None)

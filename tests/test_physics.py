@@ -217,6 +217,41 @@ def test_fast_path_matches_reference_loop(mug, hand):
     assert np.allclose(fast.displacement[both], ref.displacement[both], atol=0.01)
 
 
+def _settle_chunks(obj, g, protocol, hand) -> tuple[list[int], np.ndarray]:
+    """Per grasp, the settle's chunks of steps (``on_chunk`` phase -1), and ``held (B, 6)``."""
+    from dgtr.grasp import group_by_scale
+    from sim_eval.physics.hold import prepare_grasps
+    from sim_eval.physics.simulate import hold_directions
+
+    prep = prepare_grasps(obj, g, protocol=protocol, hands=hand)
+    chunks, held = [], []
+    for scale, idx in group_by_scale(prep.scale, np.flatnonzero(prep.to_simulate)).items():
+        scene = SceneCache().get("mug", obj.scaled_pieces, scale=scale, protocol=protocol)
+        for b in idx:
+            seen = []
+            out = hold_directions(scene, start_joints=prep.start[b], target_joints=prep.target[b],
+                                  R_palm_obj=prep.R_palm_obj[b], t_palm_obj=prep.t_palm_obj[b],
+                                  on_chunk=lambda phase: seen.append(phase))
+            chunks.append(seen.count(-1))
+            held.append(out["held"])
+    return chunks, np.stack(held)
+
+
+def test_settle_ends_at_rest_only_when_asked(mug, hand):
+    obj, g = mug
+    few = _few(g, 4)
+    early = get_protocol("dexgraspnet")
+    assert early.settle_rest_speed > 0 and get_protocol("dexgraspbench").settle_rest_speed == 0
+    fixed = dataclasses.replace(early, settle_rest_speed=0.0)
+    full, held_full = _settle_chunks(obj, few, fixed, hand)
+    assert full == [fixed.settle_steps // fixed.check_every] * len(full)  # 0: the whole settle_time
+    short, held_short = _settle_chunks(obj, few, early, hand)
+    assert all(1 < s < f for s, f in zip(short, full))  # ends at rest, never at the first check
+    assert (held_short == held_full).mean() >= 0.9
+    still = dataclasses.replace(fixed, settle_rest_speed=1e-6)  # never at rest: the whole settle
+    assert _settle_chunks(obj, few[:1], still, hand)[0] == full[:1]
+
+
 def test_pool_matches_in_process(mug, hand):
     obj, g = mug
     few = _few(g, 4)

@@ -41,7 +41,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     r.add_argument("--grasp", type=int, default=None, metavar="I", help="grasp_index in grasps.csv (--rollout)")
     r.add_argument("--frames", type=positive_int, default=8, help="times per direction (--rollout; default 8)")
     r.add_argument("--full-hold", action="store_true",
-                   help="no early exit or early success: watch the whole hold (--rollout)")
+                   help="no early exit, early success or early end of the settle: watch the whole hold (--rollout)")
 
 
 def _names(text: str | None, have: list[str], what: str) -> list[str]:

@@ -19,8 +19,8 @@ ratios between its lines are side by side; absolute numbers move with the machin
    ``n`` grasps of each object of ``root``, one thread, a fresh interpreter per object.
 2. **Judge vs bare** ``mj_step`` (:func:`~bench.perf.judge.judge_timing`): the
    simulation's seconds per grasp against the bare ``mj_step`` cost of the same scenes
-   times the steps of a full-length grasp (settle + 6 x hold): what the early exits and
-   early success save.
+   times the steps of a full-length grasp (settle + 6 x hold): what the early exits,
+   early success and the settle's early end save.
 3. **End to end** (:func:`~bench.perf.end_to_end.end_to_end`): ``bench run --methods gt``
    on ``root`` with at most ``n`` grasps per (object, scale), metrics included, in a fresh
    interpreter with 1 and then 2 workers: CPU-seconds per grasp (the driver and its

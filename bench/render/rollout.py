@@ -11,7 +11,7 @@ direction's clip starts at the settled state (t = 0) and shows ``frames`` evenly
 times up to when the last direction was decided (at most ``hold_time``), each labelled
 with the object's displacement from its settled position; a direction the judge stopped early (slipped, lost contact)
 shows its last state from then on, labelled with when and why. ``full_hold=True`` turns
-off early exit and early success, to watch the whole hold (the outcome may then differ
+off early exit, early success and the settle's early end, to watch the whole hold (the outcome may then differ
 in detail from the run's). The camera stays fixed in the palm frame, so the object's
 motion relative to the hand is what moves. The rerun's outcome is compared with the
 run's ``grasps.csv`` row (:attr:`Rollout.matches_run`).
@@ -123,7 +123,7 @@ def render_rollout(run_dir, *, method: str, code: str, grasp: int, size: int = 1
                          f"to show (`bench render` draws its pose)")
     protocol = run.protocol
     if full_hold:
-        protocol = protocol.replace(early_exit=False, early_success=False)
+        protocol = protocol.replace(early_exit=False, early_success=False, settle_rest_speed=0.0)
     obj = run.load_object(code)
     g = grasps[grasp:grasp + 1]
     prep = prepare_grasps(obj, g, protocol=protocol, hands=JudgeHands())

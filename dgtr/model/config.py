@@ -27,7 +27,8 @@ class TrainSettings(TrainerSettings):
     Stage lengths are optimiser steps: ``dmt_steps`` (dynamic matching, no penetration),
     ``smw_steps`` (static-matching warm-up) and ``smpt_steps`` (static matching with
     penetration and distance losses). ``n_points``: points of each training cloud.
-    ``so3_augment``: rotate each item's cloud and grasps by a random rotation every step.
+    ``so3_augment``: rotate each item's cloud and grasps by a random rotation every DMT step
+      (never in the static stages: their recorded matching is in the object's own frame).
     ``aux_loss``: every decoder layer's output gets the losses (DETR; the paper), else
     only the last. ``chamfer_points``: hand surface points of the chamfer loss (the
     paper: 1,024; the loss's cost grows with their square).

@@ -13,7 +13,11 @@ Three stages (:class:`~dgtr.model.config.TrainSettings`), one optimiser and one 
    hand-object distance losses.
 
 SO(3) augmentation (``so3_augment``) rotates each item's cloud and grasps by a rotation
-drawn from a generator seeded by ``(seed, step)``. The recorded matching is part of every
+drawn from a generator seeded by ``(seed, step)``, in DMT's steps only: the static stages'
+matching was recorded on the un-augmented items and names, per query, the grasp it
+predicts in the object's own frame -- under a fresh rotation each step it no longer does
+(issue 23's augmented run with it on in SMW/SMPT: train loss 16.5 at DMT's end, 46.5 at
+SMW's first evaluation, validation 17.6 -> 30.6 by SMPT's end). The recorded matching is part of every
 checkpoint (``matching.<item>.query`` / ``.target``), so a resumed run goes on with it.
 
     bench train dgtr --config dgtr/model/configs/mini_cpu.toml --out runs/dgtr
@@ -93,12 +97,13 @@ class DSMT(DGTRSections, Recipe):
         if stage.options.get("matching") == "static" and not trainer.matching:
             self.record_matching(trainer)
 
-    def forward(self, trainer, items: list[int], *, step: int | None, share: slice = slice(None)):
+    def forward(self, trainer, items: list[int], *, step: int | None, share: slice = slice(None),
+                augment: bool = True):
         """The model's outputs and the targets on ``items[share]`` (the rotations of SO(3)
         augmentation are drawn for the whole step's batch, then shared out); ``step``
-        ``None``: no augmentation."""
+        ``None`` or ``augment`` false: no augmentation."""
         targets = _targets([trainer.data[i] for i in items], trainer.device)
-        if step is not None and trainer.cfg.train.so3_augment:
+        if step is not None and augment and trainer.cfg.train.so3_augment:
             g = torch.Generator().manual_seed(trainer.cfg.train.seed * 7_000_003 + step)
             targets = rotate_batch(targets, random_rotations(len(targets), g).to(trainer.device))
         targets = targets[share]
@@ -117,11 +122,12 @@ class DSMT(DGTRSections, Recipe):
         return cache[item]
 
     def losses(self, trainer, items, *, stage, step, generator, share):
-        outputs, targets = self.forward(trainer, items, step=step, share=share)
+        static = stage.options.get("matching") == "static"
+        outputs, targets = self.forward(trainer, items, step=step, share=share, augment=not static)
         if step is not None and not trainer.cfg.train.aux_loss:
             outputs = {k: v for k, v in outputs.items() if k != "aux_outputs"}
         indices = None
-        if step is not None and stage.options.get("matching") == "static":
+        if step is not None and static:
             indices = [tuple(t.to(trainer.device) for t in trainer.matching[i]) for i in items[share]]
         crit = trainer.criteria[stage.name]
         if stage.name == "smpt":

@@ -71,17 +71,24 @@ grasps, see ``sim_eval/physics/README.md``):
 - ``kp = 200`` (then at ``timestep = 0.002``) kept: the prototype's ``timestep = 0.001, kp = 1000``
   measured the same 80.0% on the quick subset (controls equal) at twice the steps.
 - ``friction = 3.0`` for DexGraspNet (its PhysX value), ``0.6`` for DexGraspBench.
-- ``early_success_time = 0.05`` s (0.25 s until the [harness] issue, 0.1 s until issue
-  27): a held direction stops after 0.05 s of projected rest, 2.5 contact time constants
-  (``solref`` 0.02 s). At 0.1 s, ``bench validate-judge`` on the 1,141 shared grasps and
-  their three controls gave the same per-object, per-direction rates and failure counts
-  in all 20 (object, condition) rows at 0.25, 0.1 and 0.05 s (wall 300 / 243 / 145 s, 2
-  workers, a loaded machine). Issue 27 compared 0.05 with 0.1 grasp by grasp: the same
-  verdict in every one of the 25,806 (grasp, direction) pairs of the shared sample with
-  its controls (4,301 grasps) and of the 13,926 of Table 1's 2,321 ``mini:test`` grasps
-  (every method's predictions re-judged with ``file:``), simulation CPU 112 -> 94 s on
-  the shared run (``sim_eval/physics/README.md``). ``dexgraspbench`` keeps 0.1 s: its
-  agreement with DexGraspBench's evaluator was not re-measured.
+- ``early_success_time = 0.03`` s (0.25 s until the [harness] issue, 0.1 s, then 0.05 s
+  in issue 27): a held direction stops after 0.03 s of projected rest, 1.5 contact time
+  constants (``solref`` 0.02 s) -- one check (``check_every`` 10 steps of 3 ms). And
+  ``settle_rest_speed = 0.01`` m/s (issue 27; before it the settle always ran the whole
+  0.3 s): the settle ends once the object and the hand have moved slower than that for
+  ``early_success_time``. Both are shortcuts for the full-length hold, and issue 27
+  checked them against it grasp by grasp (``early_success = false``, every direction held
+  for its whole 1.67 s; ``scripts/compare_verdicts.py``): on the 25,806 (grasp, direction)
+  pairs of the shared sample and its three controls (4,301 grasps), 10 verdicts differ from
+  the full-length hold's (0.05 s and the whole settle: 5; 0.03 s alone 9, the early settle
+  alone 8), gt success_all 92.11% against the full hold's 91.94% (the same as at 0.05 s),
+  every control's rate within 0.01 points; on 1,700 of Table 1's ``mini:test`` predictions
+  (every method, re-judged with ``file:``) 14 of 10,200 differ, the same 14 as at 0.05 s,
+  and none differs from the 0.05 s verdicts. Fewer Newton iterations for ``noslip``
+  (5 instead of 10, 1.11x faster) was rejected: it changes the physics, not just when it
+  stops (93 of the 25,806 differ from the full-length hold). ``dexgraspbench`` keeps 0.1 s
+  and the whole settle: its agreement with DexGraspBench's evaluator was not re-measured.
+  The commands and timings: ``sim_eval/physics/README.md``.
 """
 from __future__ import annotations
 
@@ -191,6 +198,7 @@ FIELD_RANGES: dict[str, _Range] = {
     "early_success": _BOOL,
     "early_success_time": _num(0.0, 60.0, "s", open_low=True),
     "early_success_margin": _num(0.0, 1.0, open_low=True),
+    "settle_rest_speed": _num(0.0, 1.0, "m/s"),
     "max_steps_per_grasp": _int(1, 10_000_000),
     "max_seconds_per_grasp": _num(0.0, 3600.0, "s", open_low=True),
 }
@@ -348,6 +356,12 @@ class Protocol:
             fully to rest (a held object creeps at ~0.5 mm/s and a few deg/s), so a
             plain at-rest test never fires; the extrapolation bounds the creep. The
             validation script reports its agreement with full-length runs.
+        settle_rest_speed: m/s; 0 settles for the whole ``settle_time``. Above 0 (0.01
+            for ``dexgraspnet``) the settle ends early, after any closing ramp, once for
+            ``early_success_time`` s in a row the object's linear speed, its angular
+            speed times 0.1 m and every hand joint's speed times 0.1 m (a point a hand's
+            length from the axis) stay under it; ``settle_time`` is then the longest
+            settle. The directions start from that state and measure against its pose.
     Budget (per grasp, settle and all six directions together):
         max_steps_per_grasp: ``mj_step`` s. A protocol whose planned steps
             (:attr:`planned_steps`: settle + 6 x hold) exceed it is refused here; while
@@ -407,8 +421,9 @@ class Protocol:
     early_exit: bool = True
     lost_contact_time: float = 0.1
     early_success: bool = True
-    early_success_time: float = 0.05
+    early_success_time: float = 0.03
     early_success_margin: float = 0.5
+    settle_rest_speed: float = 0.01
     max_steps_per_grasp: int = 20_000
     max_seconds_per_grasp: float = 60.0
 
@@ -474,7 +489,7 @@ PRESETS: dict[str, Protocol] = {
         name="dexgraspbench", closing="pregrasp_squeeze", friction=0.6, joint_limits="mjcf",
         object_density=None, object_mass=0.1, settle_time=0.6, close_time=0.4,
         hold_time=2.0, load_per_kg=10.0, max_displacement=0.05, require_contact=False,
-        early_success_time=0.1,
+        early_success_time=0.1, settle_rest_speed=0.0,
     ),
 }
 

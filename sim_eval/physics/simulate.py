@@ -122,15 +122,31 @@ def _ramp_ctrl(ramp: np.ndarray, t: float, close_time: float) -> np.ndarray:
     return (1 - w) * ramp[i] + w * ramp[i + 1]
 
 
+#: m: the lever arm that turns angular speeds into the speeds ``settle_rest_speed`` bounds.
+_REST_LEVER = 0.1
+
+
+def _at_rest(scene: HoldScene, speed: float) -> bool:
+    """Whether the object and the hand move slower than ``speed`` m/s (see
+    ``Protocol.settle_rest_speed``)."""
+    v, dof = scene.data.qvel, scene.object_dof_adr
+    return bool(np.linalg.norm(v[dof:dof + 3]) < speed
+                and np.linalg.norm(v[dof + 3:dof + 6]) * _REST_LEVER < speed
+                and max(np.abs(v[:dof]).max(initial=0.0), np.abs(v[dof + 6:]).max(initial=0.0)) * _REST_LEVER < speed)
+
+
 def _settle(scene: HoldScene, *, start_joints, target_joints, ramp, R_palm_obj, t_palm_obj,
-            chunk: int, budget: _Budget, on_chunk=None) -> bool:
-    """Phase 1; returns whether the simulation stayed stable."""
+            chunk: int, budget: _Budget, on_chunk=None, early: bool = True) -> bool:
+    """Phase 1; returns whether the simulation stayed stable. ``early``: may end at rest
+    (``settle_rest_speed``; never in the reference loop)."""
     p = scene.protocol
     m, d = scene.model, scene.data
     first = ramp[0] if ramp is not None else target_joints
     reset_scene(scene, start_joints, first, R_palm_obj, t_palm_obj)
     w0 = _warning_count(d)
-    done = 0
+    done, at_rest = 0, 0
+    speed = p.settle_rest_speed if early else 0.0
+    rest_steps = max(1, round(p.early_success_time / p.timestep))
     while done < p.settle_steps:
         n = min(chunk, p.settle_steps - done)
         if ramp is not None:
@@ -141,6 +157,10 @@ def _settle(scene: HoldScene, *, start_joints, target_joints, ramp, R_palm_obj, 
             on_chunk(-1)
         if not _finite(d) or _warning_count(d) != w0:
             return False
+        if speed > 0.0 and d.time >= p.close_time:
+            at_rest = at_rest + n if _at_rest(scene, speed) else 0
+            if at_rest >= rest_steps:
+                break
     return True
 
 
@@ -207,7 +227,7 @@ def _hold(scene: HoldScene, *, start_joints, target_joints, R_palm_obj, t_palm_o
     chunk = 1 if reference else p.check_every
     if not _settle(scene, start_joints=start_joints, target_joints=target_joints, ramp=ramp,
                    R_palm_obj=R_palm_obj, t_palm_obj=t_palm_obj, chunk=chunk, budget=budget,
-                   on_chunk=on_chunk):
+                   on_chunk=on_chunk, early=not reference):
         return _empty("unstable")
     pos0, quat0 = _pose(scene)
     state = np.empty(mujoco.mj_stateSize(m, _STATE))
