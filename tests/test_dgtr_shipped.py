@@ -1,5 +1,5 @@
-"""The shipped DGTR checkpoints (the default, dgtr/model/weights/dgtr_mini_full23, and the
-first one beside it, dgtr_mini): they load without pickled code, match their recorded
+"""The shipped DGTR checkpoints (the default, dgtr/model/weights/dgtr_mini_aug23, and the two
+before it beside it, dgtr_mini_full23 and dgtr_mini): they load without pickled code, match their recorded
 training config, and predict valid grasps on a test object."""
 from __future__ import annotations
 
@@ -14,9 +14,11 @@ from dgtr.model.method import SHIPPED_CHECKPOINT, DGTRMethod, load_dgtr
 
 #: the first checkpoint, the default before issue 23's second retrain (its TRAINING.md)
 FIRST = SHIPPED_CHECKPOINT.parent / "dgtr_mini"
+#: issue 23's second retrain, the default before the third (its TRAINING.md)
+SECOND = SHIPPED_CHECKPOINT.parent / "dgtr_mini_full23"
 
 
-@pytest.mark.parametrize("checkpoint", [SHIPPED_CHECKPOINT, FIRST], ids=["default", "first"])
+@pytest.mark.parametrize("checkpoint", [SHIPPED_CHECKPOINT, SECOND, FIRST], ids=["default", "second", "first"])
 def test_shipped_checkpoint_is_complete_and_small(checkpoint):
     files = {p.name: p.stat().st_size for p in checkpoint.iterdir()}
     assert {"config.json", "weights.pt", "config.toml", "losses.csv", "TRAINING.md"} <= set(files)
@@ -62,13 +64,16 @@ def _palm_spread(checkpoint) -> float:
     return float(torch.stack(palms).std(0).norm(dim=-1).mean())
 
 
-#: the bound between the second retrain (4.8 cm) and the first checkpoint, dgtr_mini (2.0 cm)
+#: the bound between the retrains (the third, the default: 6.9 cm; the second 4.8 cm) and the
+#: first checkpoint, dgtr_mini (2.0 cm)
 SPREAD_BOUND = 0.03
 
 
 def test_the_retrained_network_predicts_different_grasps_for_different_objects():
-    """Issue 23: the default (the second retrain)'s raw palms move with the object."""
+    """Issue 23: the default (the third retrain)'s raw palms move with the object, as the
+    second's did."""
     assert _palm_spread(SHIPPED_CHECKPOINT) > SPREAD_BOUND
+    assert _palm_spread(SECOND) > SPREAD_BOUND
 
 
 def test_the_spread_bound_fails_on_the_nearly_object_blind_checkpoint():

@@ -38,10 +38,11 @@ from dgtr.model.dsmt import DSMT
 
 __all__ = ["DGTRMethod", "SHIPPED_CHECKPOINT", "load_dgtr"]
 
-#: the checkpoint ``bench train dgtr`` made on the bundled mini benchmark (issue 23's second
-#: retrain on ``mini:train-full``; how it was trained and chosen: its TRAINING.md). The first
-#: checkpoint, ``weights/dgtr_mini``, stays beside it for comparison.
-SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "weights" / "dgtr_mini_full23"
+#: the checkpoint ``bench train dgtr`` made on the bundled mini benchmark (issue 23's third
+#: retrain on ``mini:train-full``, with SO(3) augmentation; how it was trained and chosen: its
+#: TRAINING.md). The two before it, ``weights/dgtr_mini_full23`` (the second retrain) and
+#: ``weights/dgtr_mini`` (the first checkpoint), stay beside it for comparison.
+SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "weights" / "dgtr_mini_aug23"
 
 
 def load_dgtr(path: str | Path, *, device: str | torch.device = "cpu"):
