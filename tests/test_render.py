@@ -25,9 +25,10 @@ CI = REPO / "results" / "reference" / "ci"
 MUG = "proc-mug-101"
 
 
-def _rows(method: str, code: str) -> list[dict]:
+def _rows(method: str, code: str | None = None) -> list[dict]:
+    """``method``'s rows of the CI run's grasps.csv, on object ``code`` (``None``: every object)."""
     with open(CI / "grasps.csv", newline="") as f:
-        return [r for r in csv.DictReader(f) if r["method"] == method and r["object"] == code]
+        return [r for r in csv.DictReader(f) if r["method"] == method and code in (None, r["object"])]
 
 
 def _hand_object_pixels(image: np.ndarray) -> tuple[float, float]:
@@ -52,7 +53,8 @@ def test_outcome_labels_and_colours_follow_grasps_csv():
     held = _first(rows, success_all="1")
     assert outcome_of(held) == ("held 6/6", COLOURS["held"])  # held in all six
     assert outcome_of(_first(rows, reason="penetration")) == ("penetration gate", COLOURS["penetration"])
-    assert outcome_of(_first(rows, reason="slipped", **none)) == ("held 0/6, slipped in all 6", COLOURS["none"])
+    slipped = _first(_rows("dgtr"), reason="slipped", **none)  # any object: the mug may have none
+    assert outcome_of(slipped) == ("held 0/6, slipped in all 6", COLOURS["none"])
     partial = dict(held, **{"held_-z": "0", "held_+x": "0", "success_all": "0", "reason": "slipped"})
     assert outcome_of(partial) == ("held 4/6, slipped +x \u2212z", COLOURS["some"])
     assert outcome_of(dict(held, reason="invalid_input", **{f"held_{d}": "0" for d in ("+x", "-x", "+y", "-y",
@@ -119,8 +121,9 @@ def test_rollout_of_a_slipping_grasp_has_six_changing_directions(tmp_path, backe
     from bench.render.rollout import render_rollout
 
     none = {f"held_{d}": "0" for d in ("+x", "-x", "+y", "-y", "+z", "-z")}
-    slipped = int(_first(_rows("dgtr", MUG), reason="slipped", **none)["grasp_index"])
-    r = render_rollout(CI, method="dgtr", code=MUG, grasp=slipped, size=48, frames=3, backend=backend)
+    row = _first(_rows("dgtr"), reason="slipped", **none)  # any object: the mug may have none
+    r = render_rollout(CI, method="dgtr", code=row["object"], grasp=int(row["grasp_index"]), size=48, frames=3,
+                       backend=backend)
     assert r.images.shape == (3, 6, 48, 48, 3)
     assert not r.held.any() and r.matches_run            # the run's outcome: slipped in all six
     assert set(r.reason) == {"slipped"}
