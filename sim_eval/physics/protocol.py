@@ -469,6 +469,11 @@ class Protocol:
         return max(1, round(self.hold_time / self.timestep))
 
     @property
+    def rest_steps(self) -> int:
+        """Steps of rest that end a held direction (early success) or the settle."""
+        return max(1, round(self.early_success_time / self.timestep))
+
+    @property
     def planned_steps(self) -> int:
         """Steps of one full-length grasp: the settle plus six holds."""
         return self.settle_steps + 6 * self.hold_steps

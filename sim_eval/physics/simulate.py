@@ -146,7 +146,6 @@ def _settle(scene: HoldScene, *, start_joints, target_joints, ramp, R_palm_obj, 
     w0 = _warning_count(d)
     done, at_rest = 0, 0
     speed = p.settle_rest_speed if early else 0.0
-    rest_steps = max(1, round(p.early_success_time / p.timestep))
     while done < p.settle_steps:
         n = min(chunk, p.settle_steps - done)
         if ramp is not None:
@@ -159,7 +158,7 @@ def _settle(scene: HoldScene, *, start_joints, target_joints, ramp, R_palm_obj, 
             return False
         if speed > 0.0 and d.time >= p.close_time:
             at_rest = at_rest + n if _at_rest(scene, speed) else 0
-            if at_rest >= rest_steps:
+            if at_rest >= p.rest_steps:
                 break
     return True
 
@@ -257,7 +256,6 @@ def _load_direction(scene: HoldScene, *, state: np.ndarray, force_palm: np.ndarr
     p = scene.protocol
     m, d = scene.model, scene.data
     lost_steps = max(1, round(p.lost_contact_time / p.timestep))
-    rest_steps = max(1, round(p.early_success_time / p.timestep))
     max_rot_rad = math.radians(p.max_rotation_deg)
     dof = scene.object_dof_adr
     mujoco.mj_setState(m, d, state, _STATE)
@@ -294,7 +292,7 @@ def _load_direction(scene: HoldScene, *, state: np.ndarray, force_palm: np.ndarr
                         and math.radians(rot) + left * np.linalg.norm(v[dof + 3:dof + 6])
                         < p.early_success_margin * max_rot_rad)
         at_rest = at_rest + n if (projected_ok and touching) else 0
-        if p.early_success and at_rest >= rest_steps:
+        if p.early_success and at_rest >= p.rest_steps:
             break
     pos, quat = _pose(scene)
     disp, rot = float(np.linalg.norm(pos - pos0)), rotation_angle_deg(quat, quat0)
