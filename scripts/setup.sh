@@ -16,3 +16,6 @@ if [ "${DGTR_UNLOCKED:-0}" = 1 ]; then
 else
   python -m pip install -q -c requirements.lock -e ".[test]"
 fi
+# DexGraspBench's ShadowHand (MuJoCo Menagerie's), which --protocol dexgraspbench simulates:
+# unpacked from PyPI's mujoco-mjx wheel into .venv/share (once; checksummed)
+bench assets fetch

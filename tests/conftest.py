@@ -39,6 +39,24 @@ def hand64():
 
 
 @pytest.fixture(scope="session")
+def judge_hands(hand64):
+    """The judge's hands (``JudgeHands``) around :func:`hand64`."""
+    from sim_eval.physics.hold import JudgeHands
+
+    return JudgeHands(hand64)
+
+
+@pytest.fixture(scope="session")
+def box6():
+    """A 6 cm cube as an ``ObjectModel`` (float64)."""
+    import trimesh
+
+    from dgtr.objects.model import ObjectModel
+
+    return ObjectModel([trimesh.creation.box(extents=(0.06, 0.06, 0.06))], name="box", dtype=torch.float64)
+
+
+@pytest.fixture(scope="session")
 def hand32():
     from dgtr.hand.model import HandModel
 

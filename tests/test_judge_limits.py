@@ -176,7 +176,7 @@ def test_error_classes():
 # ---------------------------------------------------------------- the per-grasp budget
 def test_planned_steps_are_checked_up_front():
     p = PRESETS["dexgraspnet"]
-    assert p.planned_steps == 100 + 6 * 556 == 3436 and PRESETS["dexgraspbench"].planned_steps == 200 + 6 * 667
+    assert p.planned_steps == 100 + 6 * 556 == 3436 and PRESETS["dexgraspbench"].planned_steps == 200 + 6 * 500
     assert get_protocol("dexgraspnet", max_steps_per_grasp=3436).planned_steps == 3436
     with pytest.raises(UsageError, match="plans 3436 steps per grasp"):
         get_protocol("dexgraspnet", max_steps_per_grasp=3435)

@@ -12,7 +12,7 @@ __all__ = ["COMMAND_MODULES", "format_optional"]
 #: modules of this package, in the order of ``bench --help``
 COMMAND_MODULES = ("inspect_data", "run", "train", "ship", "synth", "perf", "build_mini", "validate_judge",
                    "leaderboard", "check", "bootstrap", "fixture", "picture", "render", "report", "diagnose",
-                   "experiment")
+                   "experiment", "assets")
 
 
 def format_optional(x, nd: int) -> str:

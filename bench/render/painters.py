@@ -98,7 +98,7 @@ class MujocoPainter:
         """One state (module doc) -> ``(size, size, 3)`` uint8."""
         s = self.scene
         qpos = np.zeros(s.model.nq)
-        qpos[s.hand_qpos_adr] = joints
+        qpos[s.hand_qpos_adr] = s.hand_qpos(joints)
         a = s.object_qpos_adr
         qpos[a:a + 3] = T_palm_obj[:3, 3]
         qpos[a + 3:a + 7] = _quat_wxyz(T_palm_obj[:3, :3])

@@ -151,7 +151,7 @@ def render_rollout(run_dir, *, method: str, code: str, grasp: int, size: int = 1
             for j, (t, qpos, ended) in enumerate(clip):
                 cm = 100 * float(np.linalg.norm(qpos[a:a + 3] - p0))
                 image = painter.draw_qpos(qpos, camera) if chosen == "mujoco" else \
-                    painter.draw(qpos[hand_adr], _pose(qpos[a:a + 7]), camera)
+                    painter.draw(scene.hand_qpos(qpos[hand_adr]), _pose(qpos[a:a + 7]), camera)
                 images[j, k] = image
                 if ended and not held:
                     text = f"{d} {REASON_WORDS.get(reason, reason)} {cm:.1f} cm, {t:.2f} s"

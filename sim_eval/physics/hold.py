@@ -8,9 +8,9 @@ Pipeline, per call:
 1. Input checks per grasp: non-finite values, a non-rotation or a scale outside
    ``[MIN_SCALE, MAX_SCALE]`` (:meth:`GraspBatch.valid_mask`) make that
    grasp fail with reason ``"invalid_input"`` (never an exception for one bad grasp).
-   Joints are clamped into the MJCF limits for simulation unless
-   ``protocol.joint_limits == "none"`` (about half of DexGraspNet's grasps are outside
-   them; DexGraspNet did not clamp).
+   Joints are clamped into the MJCF limits for simulation only under
+   ``protocol.joint_limits == "mjcf"`` (about half of DexGraspNet's grasps are outside
+   them; DexGraspNet did not clamp; ``"simulated"`` leaves the limits to MuJoCo).
 2. Penetration gate (torch, batched): Pen's kernel and point set
    (:func:`dgtr.hand.penetration.object_penetration` on
    :func:`dgtr.hand.penetration.penetration_points`, ``protocol.penetration_points``
@@ -297,7 +297,7 @@ def prepare_grasps(obj, grasps: GraspBatch, *, protocol: Protocol, hands: JudgeH
             ramp = torch.stack([start, target], dim=1).numpy()  # (B, 2, 22)
     else:
         start, target = pregrasp_squeeze_joints(safe.joints, pregrasp_factor=protocol.pregrasp_factor,
-                                                squeeze_factor=protocol.squeeze_factor)
+                                                squeeze_factor=protocol.squeeze_factor, clamp=limited)
         ramp = torch.stack([start, safe.joints, target], dim=1).numpy()  # (B, 3, 22)
     R_palm_obj = safe.rotation.transpose(1, 2)
     t_palm_obj = -(R_palm_obj @ safe.translation[..., None])[..., 0]

@@ -13,11 +13,13 @@ Two presets (:data:`PRESETS`):
     where the squeeze alone settled it. Grasps penetrating the object by more than 5 mm
     fail before any simulation.
 
-``dexgraspbench`` -- DexGraspBench's closing-then-force test: the hand starts at a
-    pre-grasp (joints x 0.9), its targets are interpolated through the grasp to a
-    squeeze pose (joints x 1.1), then 10 N per kg of object mass (object fixed at
-    0.1 kg, so 1 N) is held for 2 s in each direction; success = moved < 5 cm and
-    rotated < 15 deg; friction 0.6.
+``dexgraspbench`` -- DexGraspBench's evaluator, on its own hand (MuJoCo Menagerie's
+    ShadowHand, ``hand = "menagerie"``): the hand starts at a pre-grasp (joints x 0.9),
+    its targets are interpolated to the grasp over 0.4 s and on to a squeeze pose
+    (joints x 1.1) over 0.4 s, then 10 N per kg of object mass (object fixed at 0.1 kg,
+    so 1 N) is applied for 2 s in each direction; success = the object within 5 cm and
+    15 deg of where it was before the hand closed; friction 0.6 (torsional 0.02);
+    a grasp whose pre-grasp has a contact deeper than 1 cm fails untested.
 
 Why the MuJoCo numbers are what they are (measured on the 1,141 shared DexGraspNet
 grasps, see ``sim_eval/physics/README.md``):
@@ -102,8 +104,9 @@ grasps, see ``sim_eval/physics/README.md``):
   (every method, re-judged with ``file:``) 14 of 10,200 differ, the same 14 as at 0.05 s,
   and none differs from the 0.05 s verdicts. Fewer Newton iterations for ``noslip``
   (5 instead of 10, 1.11x faster) was rejected: it changes the physics, not just when it
-  stops (93 of the 25,806 differ from the full-length hold). ``dexgraspbench`` keeps 0.1 s
-  and the whole settle: its agreement with DexGraspBench's evaluator was not re-measured.
+  stops (93 of the 25,806 differ from the full-length hold). ``dexgraspbench`` has no early
+  success and no early end of the closing: DexGraspBench's evaluator holds every direction
+  for its whole 2 s.
   The commands and timings: ``sim_eval/physics/README.md``.
 """
 from __future__ import annotations
@@ -196,7 +199,15 @@ FIELD_RANGES: dict[str, _Range] = {
     "kp": _num(0.0, 1e9, "N m/rad", open_low=True),
     "kv": _num(0.0, 1e4, "N m s/rad"),
     "force_limit_scale": _num(0.0, 100.0, open_low=True, optional=True),
-    "joint_limits": _enum("mjcf", "none"),
+    "hand": _enum("openai", "menagerie"),
+    "hand_solref": _Range("solref", optional=True),
+    "hand_solimp": _Range("solimp", optional=True),
+    "contact_gate": _num(0.0, 0.1, "m", optional=True),
+    "force_limit": _num(0.0, 1000.0, "N m", open_low=True, optional=True),
+    "joint_damping": _num(0.0, 100.0, "N m s/rad", optional=True),
+    "joint_armature": _num(0.0, 1.0, "kg m^2", optional=True),
+    "joint_frictionloss": _num(0.0, 100.0, "N m", optional=True),
+    "joint_limits": _enum("mjcf", "simulated", "none"),
     "hand_self_collision": _BOOL,
     "object_density": _num(0.0, 1e5, "kg/m^3", open_low=True, optional=True),
     "object_mass": _num(0.0, 100.0, "kg", open_low=True, optional=True),
@@ -206,6 +217,7 @@ FIELD_RANGES: dict[str, _Range] = {
     "load_per_kg": _num(0.0, 100.0, "N/kg"),
     "max_displacement": _num(0.0, 1.0, "m", open_low=True),
     "max_rotation_deg": _num(0.0, 180.0, "deg", open_low=True),
+    "reference_pose": _enum("settled", "start"),
     "require_contact": _BOOL,
     "penetration_gate": _num(0.0, 0.1, "m", optional=True),
     "penetration_points": _int(16, 1_000_000),
@@ -231,10 +243,10 @@ def _expected(r: _Range) -> str:
     if r.kind == "enum":
         return "one of " + ", ".join(map(repr, r.choices))
     if r.kind == "solref":
-        return "2 numbers (timeconst s in (0, 1], dampratio in (0, 10])"
+        return ("None or " if r.optional else "") + "2 numbers (timeconst s in (0, 1], dampratio in (0, 10])"
     if r.kind == "solimp":
-        return ("3 numbers (dmin, dmax, width m) with 0 < dmin <= dmax < 1 and width in (0, 1] "
-                "(midpoint and power are fixed by the scene)")
+        return (("None or " if r.optional else "") + "3 numbers (dmin, dmax, width m) with 0 < dmin <= dmax < 1 "
+                "and width in (0, 1] (midpoint and power are fixed by the scene)")
     return {"bool": "true/false", "str": "a non-empty string"}[r.kind]
 
 
@@ -261,9 +273,9 @@ def _convert(name: str, r: _Range, v: Any) -> Any:
     """``v`` checked against ``r`` and converted to the field's type (see :class:`Protocol`)."""
     shown = repr(v) if len(repr(v)) <= 60 else repr(v)[:57] + "..."
     bad = UsageError(f"protocol field {name}: expected {_expected(r)}, got {shown}")
+    if v is None and r.optional:
+        return None
     if r.kind == "float":
-        if v is None and r.optional:
-            return None
         x = _real(v)
         if x is None or not (r.low < x if r.open_low else r.low <= x) or not x <= r.high:
             raise bad
@@ -337,8 +349,12 @@ class Protocol:
             penetration gate (2 exceed it unclamped). ``dexgraspnet`` uses ``"none"``,
             as DexGraspNet's Isaac test did not enforce them: on the 1,141 shared grasps
             success_all 86.2% -> 92.6% (controls: palm away 1.9 -> 1.4%, open hand 0 -> 0%,
-            other object 0.6 -> 0.6%). ``dexgraspbench`` keeps ``"mjcf"`` (its hands are
-            limited). A method's joint-limit violations are a separate matter for its table.
+            other object 0.6 -> 0.6%). ``dexgraspbench`` uses ``"simulated"`` (its hand's
+            joints are limited, its targets not). A method's joint-limit violations are a separate matter for its table.
+            ``"simulated"``: the joints are limited in the simulation only -- the grasp
+            starts as given and the actuator targets are not clamped; MuJoCo's limit
+            constraints push the joints back in (DexGraspBench: its hand's joints have
+            ranges, its position targets none).
         cone: ``"elliptic"`` or ``"pyramidal"``. impratio: friction-to-normal
             impedance ratio.
         solref: contact (timeconst s, dampratio). solimp: contact impedance
@@ -349,6 +365,21 @@ class Protocol:
         kp: position-actuator stiffness, N m/rad. kv: actuator damping N m s/rad.
         force_limit_scale: multiplies the MJCF's per-joint torque limits (``None``:
             no torque limits at all -- documented as a bad idea).
+        hand: the simulated hand. ``"openai"``: DexGraspNet's (OpenAI's ShadowHand model,
+            :mod:`dgtr.hand.mjcf`; capsules and boxes). ``"menagerie"``: DexGraspBench's (MuJoCo
+            Menagerie's E3M5, :mod:`sim_eval.physics.menagerie_hand`; mesh fingertips,
+            coupled distal joints), fetched once with ``bench assets fetch``.
+        hand_solref, hand_solimp: the hand geoms' own contact parameters (``None``: the
+            protocol's ``solref``/``solimp``, as the object's); MuJoCo mixes the two geoms'
+            values of a contact half and half. DexGraspBench: (0.005, 1), (0.5, 0.99, 1e-4)
+            on its hand, MuJoCo's defaults on the object.
+        force_limit: N m; one torque limit for every actuator instead of the MJCF's
+            (DexGraspBench's hand: 3 N m on every joint); ``None`` keeps the MJCF's x
+            ``force_limit_scale``.
+        joint_damping, joint_armature, joint_frictionloss: every hand joint's damping
+            (N m s/rad), armature (kg m^2) and dry friction (N m) instead of the MJCF's
+            (0.1, 0.001, 0.001); ``None`` keeps the MJCF's. DexGraspBench's hand: 0.05,
+            0.0002, 0.01.
         hand_self_collision: whether non-adjacent hand links collide with each other.
         object_density: kg/m^3, or ``None`` when ``object_mass`` is given.
         object_mass: kg, fixed total mass (density set to match), or ``None``.
@@ -364,10 +395,15 @@ class Protocol:
             force at its centre of mass).
     Success:
         max_displacement: m; max_rotation_deg: deg, of the object relative to its
-            settled pose. require_contact: the object must touch the hand at the end.
+            reference pose. reference_pose: ``"settled"`` (the pose the settle ended in,
+            every direction measured from there) or ``"start"`` (DexGraspBench: the
+            object's pose before the hand closed, so what the closing moves counts). require_contact: the object must touch the hand at the end.
         penetration_gate: m; grasps whose start pose penetrates deeper fail
             ("penetration") without simulation; ``None`` disables the gate.
         penetration_points: object surface points used by the gate.
+        contact_gate: m; also fail (``"penetration"``) a grasp whose simulated hand, at its
+            start pose, has a hand-object or hand-hand contact deeper than this
+            (DexGraspBench's rule, 0.01 m at its pre-grasp); ``None``: no such gate.
     Speed:
         check_every: steps between checks of the failure criteria.
         early_exit: stop a direction as soon as it has clearly failed (moved beyond
@@ -393,7 +429,7 @@ class Protocol:
             running it is a backstop. max_seconds_per_grasp: s of wall clock. A grasp
             that runs out of either fails with reason ``"budget"`` in all six directions
             (:mod:`sim_eval.physics.simulate`). A normal grasp needs 3,436 steps
-            (``dexgraspnet``) or 4,202 (``dexgraspbench``) and well under a second.
+            (``dexgraspnet``) or 3,200 (``dexgraspbench``) and well under a second.
     Values: every field is checked against :data:`FIELD_RANGES` on construction (ranges
     below) and a bad one raises :class:`~dgtr.errors.UsageError` naming it. A float
     field takes any finite real number (an int is stored as a float), never a bool or a
@@ -430,6 +466,14 @@ class Protocol:
     kp: float = 200.0
     kv: float = 0.0
     force_limit_scale: float | None = 1.0
+    hand: str = "openai"
+    hand_solref: tuple[float, float] | None = None
+    hand_solimp: tuple[float, float, float] | None = None
+    contact_gate: float | None = None
+    force_limit: float | None = None
+    joint_damping: float | None = None
+    joint_armature: float | None = None
+    joint_frictionloss: float | None = None
     joint_limits: str = "none"
     hand_self_collision: bool = True
     object_density: float | None = 500.0
@@ -440,6 +484,7 @@ class Protocol:
     load_per_kg: float = 9.8
     max_displacement: float = 0.02
     max_rotation_deg: float = 15.0
+    reference_pose: str = "settled"
     require_contact: bool = True
     penetration_gate: float | None = 0.005
     penetration_points: int = 4096
@@ -516,14 +561,18 @@ if Protocol.__doc__:  # None under python -OO
 
 PRESETS: dict[str, Protocol] = {
     "dexgraspnet": Protocol(),
+    # DexGraspBench's evaluator (its main branch: src/task/eval_func/{base,fc_mocap}.py,
+    # src/util/hand_util.py, config/task/eval.yaml, its ShadowHand XML), parameter by parameter;
+    # grasp-by-grasp agreement with it in sim_eval/physics/README.md
     "dexgraspbench": Protocol(
-        name="dexgraspbench", closing="pregrasp_squeeze", friction=0.6, joint_limits="mjcf",
-        object_density=None, object_mass=0.1, settle_time=0.6, close_time=0.4,
-        hold_time=2.0, load_per_kg=10.0, max_displacement=0.05, require_contact=False,
-        early_success_time=0.1, settle_rest_speed=0.0,
-        # issue 27's third session moved these under dexgraspnet; kept here, where its
-        # agreement with DexGraspBench's evaluator was not re-measured
-        impratio=10.0, squeeze_points=1024, squeeze_sampling="random",
+        name="dexgraspbench", hand="menagerie", closing="pregrasp_squeeze", friction=0.6,
+        torsional_friction=0.02, joint_limits="simulated", kp=5.0, force_limit=3.0,
+        hand_solref=(0.005, 1.0), hand_solimp=(0.5, 0.99, 0.0001), timestep=0.004,
+        impratio=10.0, noslip_iterations=2, object_density=None, object_mass=0.1,
+        close_time=0.8, settle_time=0.8, hold_time=2.0, load_per_kg=10.0,
+        max_displacement=0.05, reference_pose="start", require_contact=False,
+        penetration_gate=None, contact_gate=0.01, check_every=50, early_success=False,
+        settle_rest_speed=0.0, squeeze_points=1024, squeeze_sampling="random",
     ),
 }
 

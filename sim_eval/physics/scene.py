@@ -17,7 +17,9 @@ path.
 Every change made to the palm-rooted hand (:func:`dgtr.hand.mjcf.palm_rooted_xml`), and why:
 
 1. Position actuators: ``kp`` and ``kv`` from the protocol (the MJCF's ``kp = 1`` cannot
-   hold anything); torque limits = the MJCF's ``forcerange`` x ``force_limit_scale``.
+   hold anything); torque limits = the MJCF's ``forcerange`` x ``force_limit_scale``, or
+   one ``force_limit`` for all; joint damping, armature and dry friction the MJCF's unless
+   the protocol names its own.
 2. Contact: every collision geom (hand and object) gets the protocol's friction,
    ``condim``, ``solref``, ``solimp`` and ``margin = gap = 0`` (see
    :mod:`~sim_eval.physics.protocol`); options: timestep, integrator, cone, impratio,
@@ -46,6 +48,7 @@ import numpy as np
 
 from dgtr.hand.joints import JOINT_NAMES, NUM_JOINTS
 from dgtr.hand.mjcf import palm_rooted_xml
+from sim_eval.physics import menagerie_hand
 from sim_eval.physics.protocol import Protocol
 
 __all__ = ["HoldScene", "build_scene", "adjacent_link_pairs"]
@@ -67,6 +70,10 @@ class HoldScene:
         object_dof_adr: first dof address of the free joint (lin 3, ang 3).
         hand_geoms: (G_h,) ids of the hand's collision geoms. object_geoms: (G_o,).
         protocol: the protocol the scene was built for.
+        hand_joint_sign: (22,) +-1, the sense of each hand joint against DexGraspNet's
+            (all +1 for DexGraspNet's hand). ctrl_map: ``(nu, 22)``, the actuator targets as
+            a linear map of DexGraspNet's 22 target joints; ``None``: the identity
+            (DexGraspNet's hand, one actuator per joint in its order).
         is_object_geom: (ngeom,) bool, derived once (the hold loop reads it every check).
     """
 
@@ -81,11 +88,24 @@ class HoldScene:
     hand_geoms: np.ndarray
     object_geoms: np.ndarray
     protocol: Protocol
+    hand_joint_sign: np.ndarray | None = None
+    ctrl_map: np.ndarray | None = None
     is_object_geom: np.ndarray = dataclasses.field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         self.is_object_geom = np.zeros(self.model.ngeom, bool)
         self.is_object_geom[self.object_geoms] = True
+        if self.hand_joint_sign is None:
+            self.hand_joint_sign = np.ones(NUM_JOINTS)
+
+    def hand_qpos(self, joints: np.ndarray) -> np.ndarray:
+        """``joints (22,)`` in DexGraspNet's order and sense -> the values for
+        ``qpos[hand_qpos_adr]`` (the Menagerie hand turns four of them the other way)."""
+        return self.hand_joint_sign * joints
+
+    def ctrl(self, joints: np.ndarray) -> np.ndarray:
+        """Target ``joints (22,)`` (DexGraspNet's) -> ``ctrl (nu,)``."""
+        return joints if self.ctrl_map is None else self.ctrl_map @ joints
 
 
 def adjacent_link_pairs(spec: mujoco.MjSpec) -> list[tuple[str, str]]:
@@ -106,7 +126,8 @@ def adjacent_link_pairs(spec: mujoco.MjSpec) -> list[tuple[str, str]]:
 
 
 def _hand_spec(protocol: Protocol) -> mujoco.MjSpec:
-    spec = mujoco.MjSpec.from_string(palm_rooted_xml())
+    menagerie = protocol.hand == "menagerie"
+    spec = mujoco.MjSpec.from_string(menagerie_hand.menagerie_xml() if menagerie else palm_rooted_xml())
     opt = spec.option
     opt.timestep = protocol.timestep
     opt.gravity = [0.0, 0.0, 0.0]
@@ -120,7 +141,12 @@ def _hand_spec(protocol: Protocol) -> mujoco.MjSpec:
     if not protocol.multiccd:
         opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_MULTICCD
 
-    pairs = adjacent_link_pairs(spec)  # before any geom's contype changes
+    # before any geom's contype changes. Menagerie's hand brings DexGraspBench's excludes;
+    # MuJoCo's parent-child filter skips a body welded to the world (the fixed palm), which
+    # DexGraspBench's free-floating hand root does not have, so the palm's children are
+    # excluded here.
+    pairs = ([(b.parent.name, b.name) for b in spec.bodies if b.name != "world" and b.parent.name == "rh_palm"]
+             if menagerie else adjacent_link_pairs(spec))
     hand_aff = _OBJ_CONTYPE | (_HAND_CONTYPE if protocol.hand_self_collision else 0)
     for body in spec.bodies:
         if body.name == "world":
@@ -130,23 +156,33 @@ def _hand_spec(protocol: Protocol) -> mujoco.MjSpec:
             if not (g.contype or g.conaffinity):
                 continue
             g.contype, g.conaffinity = _HAND_CONTYPE, hand_aff
-            _set_contact(g, protocol)
+            _set_contact(g, protocol, solref=protocol.hand_solref, solimp=protocol.hand_solimp)
     for a, b in pairs:
         ex = spec.add_exclude()
         ex.bodyname1, ex.bodyname2 = a, b
 
-    if len(spec.actuators) != NUM_JOINTS:
-        raise RuntimeError(f"palm-rooted hand: expected {NUM_JOINTS} actuators, got {len(spec.actuators)}")
-    if protocol.joint_limits == "none":
-        for joint in spec.joints:
-            joint.limited = mujoco.mjtLimited.mjLIMITED_FALSE
-    for act in spec.actuators:
+    expected = len(menagerie_hand.ctrl_map()) if menagerie else NUM_JOINTS
+    if len(spec.actuators) != expected:
+        raise RuntimeError(f"palm-rooted hand: expected {expected} actuators, got {len(spec.actuators)}")
+    for joint in spec.joints:
         if protocol.joint_limits == "none":
+            joint.limited = mujoco.mjtLimited.mjLIMITED_FALSE
+        if protocol.joint_damping is not None:
+            joint.damping = [protocol.joint_damping] + list(joint.damping)[1:]
+        if protocol.joint_armature is not None:
+            joint.armature = protocol.joint_armature
+        if protocol.joint_frictionloss is not None:
+            joint.frictionloss = protocol.joint_frictionloss
+    for act in spec.actuators:
+        if protocol.joint_limits in ("none", "simulated"):
             act.ctrllimited = mujoco.mjtLimited.mjLIMITED_FALSE
         act.gainprm[0] = protocol.kp
         act.biasprm[1] = -protocol.kp
         act.biasprm[2] = -protocol.kv
-        if protocol.force_limit_scale is None:
+        if protocol.force_limit is not None:
+            act.forcerange = [-protocol.force_limit, protocol.force_limit]
+            act.forcelimited = mujoco.mjtLimited.mjLIMITED_TRUE
+        elif protocol.force_limit_scale is None:
             act.forcelimited = mujoco.mjtLimited.mjLIMITED_FALSE
         else:
             act.forcerange = np.asarray(act.forcerange) * protocol.force_limit_scale
@@ -154,11 +190,11 @@ def _hand_spec(protocol: Protocol) -> mujoco.MjSpec:
     return spec
 
 
-def _set_contact(geom, protocol: Protocol) -> None:
+def _set_contact(geom, protocol: Protocol, *, solref=None, solimp=None) -> None:
     geom.friction = [protocol.friction, protocol.torsional_friction, 1e-4]
     geom.condim = protocol.condim
-    geom.solref = list(protocol.solref)
-    geom.solimp = list(protocol.solimp) + [0.5, 2.0]
+    geom.solref = list(protocol.solref if solref is None else solref)
+    geom.solimp = list(protocol.solimp if solimp is None else solimp) + [0.5, 2.0]
     geom.margin = 0.0
     geom.gap = 0.0
 
@@ -203,8 +239,16 @@ def build_scene(pieces: list, *, scale: float, protocol: Protocol) -> HoldScene:
 
     obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
     jnt = int(model.body_jntadr[obj])
+    if protocol.hand == "menagerie":
+        perm, sign = menagerie_hand.joint_map()
+        names, joint_sign = [""] * NUM_JOINTS, np.ones(NUM_JOINTS)
+        for k, i in enumerate(perm):
+            names[i], joint_sign[i] = menagerie_hand.MENAGERIE_JOINTS[k], sign[k]
+        ctrl = menagerie_hand.ctrl_map()
+    else:
+        names, joint_sign, ctrl = list(JOINT_NAMES), None, None
     hand_adr = np.array([model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)]
-                         for n in JOINT_NAMES])
+                         for n in names])
     geom_body = model.geom_bodyid
     collides = (model.geom_contype != 0) | (model.geom_conaffinity != 0)
     return HoldScene(
@@ -214,4 +258,5 @@ def build_scene(pieces: list, *, scale: float, protocol: Protocol) -> HoldScene:
         object_dof_adr=int(model.jnt_dofadr[jnt]),
         hand_geoms=np.flatnonzero(collides & (geom_body != obj)),
         object_geoms=np.flatnonzero(geom_body == obj), protocol=protocol,
+        hand_joint_sign=joint_sign, ctrl_map=ctrl,
     )

@@ -7,7 +7,8 @@ Phases (all state lives in ``scene.data``; nothing is recompiled):
 
 1. Reset; hand joints at ``start_joints``, object at ``T_palm_obj``, actuator targets
    ``target_joints`` (or a ramp, see ``ramp``); ``settle_steps`` steps with no load.
-   The object's settled pose is the reference every direction is measured against.
+   The object's settled pose is the reference every direction is measured against
+   (``protocol.reference_pose = "start"``: its pose before the settle, DexGraspBench's).
 2. For each of the six object-frame directions: restore the settled state (one
    ``mj_setState``), apply ``load_per_kg * mass`` along the direction (rotated into the
    palm frame) at the object's centre of mass, step ``hold_steps``.
@@ -102,13 +103,13 @@ def _finite(d: mujoco.MjData) -> bool:
 def reset_scene(scene: HoldScene, start_joints, ctrl, R_palm_obj, t_palm_obj) -> None:
     m, d = scene.model, scene.data
     mujoco.mj_resetData(m, d)
-    d.qpos[scene.hand_qpos_adr] = start_joints
+    d.qpos[scene.hand_qpos_adr] = scene.hand_qpos(start_joints)
     a = scene.object_qpos_adr
     d.qpos[a:a + 3] = t_palm_obj
     quat = np.zeros(4)
     mujoco.mju_mat2Quat(quat, np.ascontiguousarray(R_palm_obj, dtype=np.float64).reshape(-1))
     d.qpos[a + 3:a + 7] = quat
-    d.ctrl[:] = ctrl
+    d.ctrl[:] = scene.ctrl(ctrl)
     mujoco.mj_forward(m, d)
 
 
@@ -136,31 +137,41 @@ def _at_rest(scene: HoldScene, speed: float) -> bool:
 
 
 def _settle(scene: HoldScene, *, start_joints, target_joints, ramp, R_palm_obj, t_palm_obj,
-            chunk: int, budget: _Budget, on_chunk=None, early: bool = True) -> bool:
-    """Phase 1; returns whether the simulation stayed stable. ``early``: may end at rest
-    (``settle_rest_speed``; never in the reference loop)."""
+            chunk: int, budget: _Budget, on_chunk=None,
+            early: bool = True) -> tuple[str, tuple[np.ndarray, np.ndarray]]:
+    """Phase 1; returns ``""``, ``"unstable"`` (the simulation diverged) or ``"penetration"``
+    (``contact_gate``: a contact deeper than it at the start), and the object's pose
+    ``(pos (3,), quat (4,))`` before it (``reference_pose = "start"``). ``early``: may end
+    at rest (``settle_rest_speed``; never in the reference loop)."""
     p = scene.protocol
     m, d = scene.model, scene.data
     first = ramp[0] if ramp is not None else target_joints
     reset_scene(scene, start_joints, first, R_palm_obj, t_palm_obj)
+    start = _pose(scene)
+    if p.contact_gate is not None and d.ncon and float(d.contact.dist[:d.ncon].min()) < -p.contact_gate:
+        return "penetration", start  # every contact involves the hand (the object touches nothing else)
     w0 = _warning_count(d)
     done, at_rest = 0, 0
     speed = p.settle_rest_speed if early else 0.0
     while done < p.settle_steps:
         n = min(chunk, p.settle_steps - done)
         if ramp is not None:
-            d.ctrl[:] = _ramp_ctrl(ramp, d.time, p.close_time)
+            if d.time < p.close_time:  # the targets follow the ramp step by step, whatever the chunk
+                n = 1
+            d.ctrl[:] = scene.ctrl(_ramp_ctrl(ramp, d.time, p.close_time))
         budget.step(m, d, n)
         done += n
         if on_chunk is not None:
             on_chunk(-1)
         if not _finite(d) or _warning_count(d) != w0:
-            return False
+            return "unstable", start
         if speed > 0.0 and d.time >= p.close_time:
             at_rest = at_rest + n if _at_rest(scene, speed) else 0
             if at_rest >= p.rest_steps:
                 break
-    return True
+    if ramp is not None:  # the loads are held at the closing's last targets, however it ended
+        d.ctrl[:] = scene.ctrl(ramp[-1])
+    return "", start
 
 
 def _pose(scene: HoldScene) -> tuple[np.ndarray, np.ndarray]:
@@ -224,11 +235,12 @@ def _hold(scene: HoldScene, *, start_joints, target_joints, R_palm_obj, t_palm_o
     p = scene.protocol
     m, d = scene.model, scene.data
     chunk = 1 if reference else p.check_every
-    if not _settle(scene, start_joints=start_joints, target_joints=target_joints, ramp=ramp,
-                   R_palm_obj=R_palm_obj, t_palm_obj=t_palm_obj, chunk=chunk, budget=budget,
-                   on_chunk=on_chunk, early=not reference):
-        return _empty("unstable")
-    pos0, quat0 = _pose(scene)
+    failed, start = _settle(scene, start_joints=start_joints, target_joints=target_joints, ramp=ramp,
+                            R_palm_obj=R_palm_obj, t_palm_obj=t_palm_obj, chunk=chunk, budget=budget,
+                            on_chunk=on_chunk, early=not reference)
+    if failed:
+        return _empty(failed)
+    pos0, quat0 = start if p.reference_pose == "start" else _pose(scene)
     state = np.empty(mujoco.mj_stateSize(m, _STATE))
     mujoco.mj_getState(m, d, state, _STATE)
     force = p.load_per_kg * scene.object_mass
