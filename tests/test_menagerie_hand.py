@@ -118,6 +118,10 @@ def test_dexgraspbench_scene_is_its_hand_with_its_settings(box):
     scene = build_scene(box.scaled_pieces(1.0), scale=1.0, protocol=p)
     m = scene.model
     assert m.nu == 18 and m.ntendon == 4 and scene.ctrl_map.shape == (18, 22)
+    # every collision geom of DexGraspBench's hand: 8 palm boxes, 4 knuckle cylinders (the MJX
+    # copy had turned them off), 12 finger links, the little finger's metacarpal, 6 thumb geoms
+    assert len(scene.hand_geoms) == 31
+    assert {m.body(m.geom_bodyid[g]).name for g in scene.hand_geoms} >= {"rh_ffknuckle", "rh_lfknuckle"}
     assert np.allclose(m.actuator_gainprm[:, 0], 5.0) and np.allclose(m.actuator_forcerange, [-3.0, 3.0])
     assert not m.actuator_ctrllimited.any() and m.jnt_limited[:22].all()  # joint_limits = "simulated"
     hand, obj = scene.hand_geoms, scene.object_geoms
@@ -248,7 +252,7 @@ def test_dexgraspbench_agrees_with_dexgraspbenchs_own_verdicts(shared_sample):
     """The claim itself, on 80 of the 1,141 shared grasps (16 per object, evenly spaced):
     ``--protocol dexgraspbench`` against DexGraspBench's evaluator's own verdicts
     (``results/physics_validation/dexgraspbench/dexgraspbench_verdicts.csv``, made by
-    ``scripts/dexgraspbench_side_by_side.py``; 96.3% agree on all 1,141; 79 of these 80).
+    ``scripts/dexgraspbench_side_by_side.py``; 96.9% agree on all 1,141; all 80 of these).
     The same rules on DexGraspNet's hand (``hand = "openai"``) agree on 65 of them, so the
     test sees the hand. A run's ``grasp_index`` is the grasp's place among its object's
     grasps sorted by scale."""

@@ -16,8 +16,8 @@ Python environment (the virtual environment ``scripts/setup.sh`` makes), like an
 package's data; ``$DGTR_MENAGERIE_SHADOW_HAND`` points at any other copy of Menagerie's
 ``shadow_hand``. Its
 collision geometry (palm boxes, capsules, cylinders, spheres and the two distal meshes) is
-Menagerie's own; the MJX copy only changed the options, the collision filter bits and the
-actuators, all of which are replaced below.
+Menagerie's own; the MJX copy only changed the options, the collision filter bits (which
+turned the knuckle cylinders off) and the actuators, all of which are replaced below.
 
 Every change, as DexGraspBench makes it (its ``assets/hand/README.md`` and hand XML):
 
@@ -149,6 +149,14 @@ def menagerie_xml(folder: str | None = None) -> str:
         palm.remove(joint)
     palm.set("pos", "0 0 0")
     palm.set("childclass", "right_hand")  # inherited from the dropped forearm
+    # The MJX copy's collision filter (contype/conaffinity on the class and per geom) turned
+    # some collision geoms off, the four knuckle cylinders among them; Menagerie's hand and
+    # DexGraspBench's collide with all of them. Every non-visual geom is a collision geom
+    # again; the scene sets the bits.
+    for geom in palm.iter("geom"):
+        if geom.get("class") != "plastic_visual":
+            geom.attrib.pop("contype", None)
+            geom.attrib.pop("conaffinity", None)
 
     mj = ET.Element("mujoco", model="menagerie_shadow_hand_palm_rooted")
     ET.SubElement(mj, "compiler", angle="radian", autolimits="true", meshdir=str((root / "assets").resolve()))
@@ -158,6 +166,11 @@ def menagerie_xml(folder: str | None = None) -> str:
     for pos in default.iter("position"):  # ranges and gains are the protocol's
         for k in ("ctrlrange", "kp", "forcerange"):
             pos.attrib.pop(k, None)
+    for cls in default.iter("default"):
+        if cls.get("class") == "plastic_collision":
+            for g in cls.findall("geom"):
+                g.attrib.pop("contype", None)
+                g.attrib.pop("conaffinity", None)
     mj.append(default)
     asset = copy.deepcopy(src.find("asset"))
     used = {g.get("mesh") for g in palm.iter("geom") if g.get("mesh")}
