@@ -5,10 +5,12 @@ Python that can import DexGraspBench's requirements (its code is run, never copi
 
     # 1. a bench run's predictions -> DexGraspBench's input files (objects + grasps)
     python scripts/dexgraspbench_side_by_side.py export RUN_DIR WORK_DIR [--method gt] [--jitter-mm J]
-    # 2. DexGraspBench's src/main.py task=eval on them (prints the command it runs)
+    # 2. DexGraspBench's src/main.py task=eval on them, in this process
     PYTHONPATH=SITE python scripts/dexgraspbench_side_by_side.py evaluate DGB_DIR WORK_DIR [--workers N]
     # 3. the confusion table: DexGraspBench's succ_flag against a run's success_all
     python scripts/dexgraspbench_side_by_side.py compare WORK_DIR|VERDICTS.csv RUN_DIR [--method gt] [--list] [--save CSV]
+    # DexGraspBench against itself (e.g. grasps exported with --jitter-mm)
+    python scripts/dexgraspbench_side_by_side.py agree WORK_DIR|VERDICTS.csv WORK_DIR|VERDICTS.csv
 
 Set-up of step 2 (sim_eval/physics/README.md, "dexgraspbench against DexGraspBench"):
 DGB_DIR is a DexGraspBench checkout (JYChen18/DexGraspBench, main branch) whose
@@ -38,7 +40,6 @@ import glob
 import json
 import os
 import runpy
-import subprocess
 import sys
 import types
 from pathlib import Path
@@ -46,6 +47,7 @@ from pathlib import Path
 import numpy as np
 
 PREGRASP_FACTOR, SQUEEZE_FACTOR = 0.9, 1.1  # DexGraspBench's DexGraspNet converter
+BORDER_DEG, NEAR_DEG = 15.0, 3.0  # the rotation limit of both; "borderline" is within NEAR_DEG of it
 
 
 def to_dexgraspbench(rotation: np.ndarray, translation: np.ndarray, joints: np.ndarray) -> np.ndarray:
@@ -113,10 +115,6 @@ def evaluate(dgb: Path, work: Path, workers: int) -> int:
     it is stubbed so that usd-core need not be installed."""
     if not (dgb / "src" / "main.py").is_file():
         sys.exit(f"evaluate: {dgb} is not a DexGraspBench checkout (no src/main.py)")
-    if "--child" not in sys.argv:
-        cmd = [sys.executable, __file__, "evaluate", str(dgb), str(work), "--workers", str(workers), "--child"]
-        print("running", " ".join(cmd), flush=True)
-        return subprocess.call(cmd, env=os.environ)
     stub = types.ModuleType("util.usd_helper")
     stub.UsdHelper = stub.Material = None
     sys.modules["util.usd_helper"] = stub
@@ -166,8 +164,8 @@ def compare(work: Path, run_dir: Path, method: str, listing: bool, save: Path | 
     g["dgb_gated"] = [bool(ev[k].gated) for k in zip(g["object"], g["grasp_index"])]
     g["ours"] = g["success_all"].astype(bool)
     n = len(g)
-    agree = (g["dgb"] == g["ours"]).mean()
-    print(f"{n} grasps ({n} of {len(keys)} in the run), agreement {100 * agree:.1f}%")
+    rate = (g["dgb"] == g["ours"]).mean()
+    print(f"{n} grasps ({n} of {len(keys)} in the run), agreement {100 * rate:.1f}%")
     print(f"success_all: DexGraspBench {100 * g['dgb'].mean():.1f}%, ours {100 * g['ours'].mean():.1f}%")
     print("\n                 ours held   ours failed")
     for lab, m in (("DGB held  ", g["dgb"]), ("DGB failed", ~g["dgb"])):
@@ -179,9 +177,15 @@ def compare(work: Path, run_dir: Path, method: str, listing: bool, save: Path | 
     for obj, o in g.groupby("object"):
         print(f"  {obj[:40]:40s} {len(o):4d} grasps  agree {100 * (o['dgb'] == o['ours']).mean():5.1f}%  "
               f"DGB {100 * o['dgb'].mean():5.1f}%  ours {100 * o['ours'].mean():5.1f}%")
+    dirs = ["+x", "-x", "+y", "-y", "+z", "-z"]
+    differ = g[g["dgb"] != g["ours"]]
+    ours_rot = differ[[f"rot_deg_{d}" for d in dirs]].max(axis=1)  # our largest over the six
+    dgb_rot = np.array([ev[k].delta_angle_deg for k in zip(differ["object"], differ["grasp_index"])])
+    near = (np.abs(ours_rot.to_numpy() - BORDER_DEG) < NEAR_DEG) | (np.abs(dgb_rot - BORDER_DEG) < NEAR_DEG)
+    print(f"\n{len(differ)} disagree; {int(near.sum())} of them borderline (a rotation within {NEAR_DEG:g} deg of "
+          f"the {BORDER_DEG:g} deg limit: DexGraspBench's where it stopped, or our largest of the six)")
     if listing:
-        dirs = ["+x", "-x", "+y", "-y", "+z", "-z"]
-        for _, r in g[g["dgb"] != g["ours"]].iterrows():
+        for _, r in differ.iterrows():
             e = ev[(r["object"], r["grasp_index"])]
             held = "".join(str(int(r[f"held_{d}"])) for d in dirs)
             rot = np.nanmax([r[f"rot_deg_{d}"] for d in dirs])
@@ -189,6 +193,17 @@ def compare(work: Path, run_dir: Path, method: str, listing: bool, save: Path | 
             print(f"{r['object'][:12]} {r['scale']:.2f} {r['grasp_index']:4d}  DGB {'held' if r['dgb'] else 'fail'} "
                   f"moved {e.delta_pos_m:.3f} m {e.delta_angle_deg:6.1f} deg | ours held {held} "
                   f"moved {disp:.3f} m {rot:6.1f} deg {r['reason'] if isinstance(r['reason'], str) else ''}")
+    return 0
+
+
+def agree(a: Path, b: Path) -> int:
+    """DexGraspBench against DexGraspBench: two verdict sources (work folders or CSVs), e.g.
+    the grasps as given and the same grasps with ``export --jitter-mm``."""
+    x, y = read_verdicts(a), read_verdicts(b)
+    both = x.merge(y, on=["object", "grasp_index"], suffixes=("_a", "_b"))
+    same = (both["succ_flag_a"] == both["succ_flag_b"]).mean()
+    print(f"{len(both)} grasps in both; the same verdict on {100 * same:.1f}%; success "
+          f"{100 * both['succ_flag_a'].mean():.1f}% and {100 * both['succ_flag_b'].mean():.1f}%")
     return 0
 
 
@@ -207,7 +222,6 @@ def main(argv: list[str] | None = None) -> int:
     v.add_argument("dgb", type=Path)
     v.add_argument("work", type=Path)
     v.add_argument("--workers", type=int, default=1)
-    v.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     c = sub.add_parser("compare", help="per-grasp agreement and the confusion table")
     c.add_argument("work", type=Path, help="WORK_DIR (DexGraspBench's evaluation files) or a verdict CSV "
                                           "that --save wrote")
@@ -215,11 +229,16 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("--method", default="gt")
     c.add_argument("--list", action="store_true", help="print every disagreement")
     c.add_argument("--save", type=Path, default=None, help="also write DexGraspBench's verdicts to this CSV")
+    s = sub.add_parser("agree", help="DexGraspBench against itself: two verdict sources")
+    s.add_argument("a", type=Path)
+    s.add_argument("b", type=Path)
     a = p.parse_args(argv)
     if a.step == "export":
         return export(a.run_dir, a.work, a.method, a.jitter_mm, a.seed)
     if a.step == "evaluate":
         return evaluate(a.dgb.resolve(), a.work.resolve(), a.workers)
+    if a.step == "agree":
+        return agree(a.a, a.b)
     return compare(a.work, a.run_dir, a.method, a.list, a.save)
 
 

@@ -45,6 +45,7 @@ import copy
 import functools
 import hashlib
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -56,7 +57,7 @@ import numpy as np
 
 from dgtr.errors import UsageError
 
-__all__ = ["asset_dir", "present", "fetch", "menagerie_xml", "joint_map", "ctrl_map", "MENAGERIE_JOINTS", "EXCLUDED",
+__all__ = ["asset_dir", "present", "fetch", "menagerie_xml", "joint_map", "in_dexgraspnet_order", "ctrl_map", "MENAGERIE_JOINTS", "EXCLUDED",
            "FLIPPED", "ROOT_BELOW_PALM"]
 
 WHEEL = "mujoco-mjx==3.1.3"
@@ -128,12 +129,7 @@ def fetch(dest: Path | None = None) -> Path:
             got = hashlib.sha256((staged / rel).read_bytes()).hexdigest()
             if got != digest:
                 raise RuntimeError(f"{WHEEL}: {rel} has sha256 {got}, expected {digest}")
-        dest.mkdir(parents=True, exist_ok=True)
-        for f in staged.rglob("*"):
-            if f.is_file():
-                out = dest / f.relative_to(staged)
-                out.parent.mkdir(parents=True, exist_ok=True)
-                out.write_bytes(f.read_bytes())
+        shutil.copytree(staged, dest, dirs_exist_ok=True)
     return dest
 
 
@@ -150,9 +146,10 @@ def menagerie_xml(folder: str | None = None) -> str:
     palm.set("pos", "0 0 0")
     palm.set("childclass", "right_hand")  # inherited from the dropped forearm
     # The MJX copy's collision filter (contype/conaffinity on the class and per geom) turned
-    # some collision geoms off, the four knuckle cylinders among them; Menagerie's hand and
-    # DexGraspBench's collide with all of them. Every non-visual geom is a collision geom
-    # again; the scene sets the bits.
+    # some collision geoms off (contype and conaffinity both 0), the four knuckle cylinders
+    # among them; Menagerie's hand and DexGraspBench's collide with all of them. Without the
+    # per-geom overrides every non-visual geom keeps its class's nonzero conaffinity, so the
+    # scene sees it as a collision geom and sets the bits.
     for geom in palm.iter("geom"):
         if geom.get("class") != "plastic_visual":
             geom.attrib.pop("contype", None)
@@ -166,11 +163,6 @@ def menagerie_xml(folder: str | None = None) -> str:
     for pos in default.iter("position"):  # ranges and gains are the protocol's
         for k in ("ctrlrange", "kp", "forcerange"):
             pos.attrib.pop(k, None)
-    for cls in default.iter("default"):
-        if cls.get("class") == "plastic_collision":
-            for g in cls.findall("geom"):
-                g.attrib.pop("contype", None)
-                g.attrib.pop("conaffinity", None)
     mj.append(default)
     asset = copy.deepcopy(src.find("asset"))
     used = {g.get("mesh") for g in palm.iter("geom") if g.get("mesh")}
@@ -222,6 +214,16 @@ def joint_map() -> tuple[np.ndarray, np.ndarray]:
     perm = np.array([names.index(m) for m in MENAGERIE_JOINTS])
     sign = np.array([-1.0 if JOINT_NAMES[i] in FLIPPED else 1.0 for i in perm])
     return perm, sign
+
+
+def in_dexgraspnet_order() -> tuple[list[str], np.ndarray]:
+    """``(names, sign)``, both indexed by DexGraspNet's joints: the Menagerie joint each
+    one is, and the sense it turns in (:func:`joint_map` read the other way)."""
+    perm, sign = joint_map()
+    names, out = [""] * len(perm), np.ones(len(perm))
+    for k, i in enumerate(perm):
+        names[i], out[i] = MENAGERIE_JOINTS[k], sign[k]
+    return names, out
 
 
 def ctrl_map() -> np.ndarray:

@@ -240,10 +240,7 @@ def build_scene(pieces: list, *, scale: float, protocol: Protocol) -> HoldScene:
     obj = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
     jnt = int(model.body_jntadr[obj])
     if protocol.hand == "menagerie":
-        perm, sign = menagerie_hand.joint_map()
-        names, joint_sign = [""] * NUM_JOINTS, np.ones(NUM_JOINTS)
-        for k, i in enumerate(perm):
-            names[i], joint_sign[i] = menagerie_hand.MENAGERIE_JOINTS[k], sign[k]
+        names, joint_sign = menagerie_hand.in_dexgraspnet_order()
         ctrl = menagerie_hand.ctrl_map()
     else:
         names, joint_sign, ctrl = list(JOINT_NAMES), None, None

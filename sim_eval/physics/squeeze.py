@@ -85,7 +85,7 @@ def squeeze_targets(hand: HandModel, obj, grasps: GraspBatch, *, threshold: floa
 def pregrasp_squeeze_joints(joints: torch.Tensor, *, pregrasp_factor: float = 0.9,
                             squeeze_factor: float = 1.1, clamp: bool = True) -> tuple[torch.Tensor, torch.Tensor]:
     """``joints (B, 22)`` -> ``(pregrasp (B, 22), squeeze (B, 22))``, clamped into the
-    limits unless ``clamp`` is false (a protocol with ``joint_limits = "none"``)."""
+    limits unless ``clamp`` is false (a protocol whose ``joint_limits`` is not ``"mjcf"``)."""
     if joints.ndim != 2 or joints.shape[1] != 22:
         raise ValueError(f"joints: expected shape (B, 22), got {tuple(joints.shape)}")
     pre, squeeze = joints * pregrasp_factor, joints * squeeze_factor
