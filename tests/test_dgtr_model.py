@@ -246,6 +246,48 @@ def test_value_pos_lets_cross_attention_read_where_the_points_are(value_pos):
     assert (gap > 1e-2) if value_pos else (gap < 1e-5), gap
 
 
+# ---------------------------------------------------------------- translation = "anchor"
+
+def test_anchor_translation_sits_on_the_object_and_follows_it():
+    """With the offset head's output zeroed, each translation is a convex combination of
+    the encoder's sampled points: inside the cloud's box, and scaled with the cloud (the
+    PointNet++ features see relative xyz only, so a 2x cloud moves its anchors 2x only if
+    the head really reads the points' positions)."""
+    model = small_model(translation="anchor", dropout=0.0).eval()
+    last = model.translation_head[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.zero_()  # sigmoid(0) = 0.5: a zero offset
+        pts = cloud(B=2)
+        t = model(pts)["translation"]  # (B, N, 3)
+        lo, hi = pts.amin(dim=1, keepdim=True), pts.amax(dim=1, keepdim=True)
+        assert bool(((t >= lo - 1e-6) & (t <= hi + 1e-6)).all())
+        t2 = model(2 * pts)["translation"]
+    assert float((t2 - t).abs().max()) > 1e-3  # the anchor moved with the bigger object
+    # the absolute head, offsets zeroed too, predicts the origin whatever the object
+    absolute = small_model(dropout=0.0).eval()
+    with torch.no_grad():
+        absolute.translation_head[-1].weight.zero_()
+        absolute.translation_head[-1].bias.zero_()
+        assert float(absolute(pts)["translation"].abs().max()) == 0.0
+
+
+def test_anchor_attention_gets_a_gradient_from_the_translation():
+    model = small_model(translation="anchor").train()
+    out = model(cloud())
+    sum(layer["translation"].square().sum() for layer in [out] + out["aux_outputs"]).backward()
+    for name in ("anchor_query.weight", "anchor_key.weight"):
+        grad = dict(model.named_parameters())[name].grad
+        assert grad is not None and float(grad.abs().max()) > 0, name
+
+
+def test_anchor_is_a_config_switch_off_by_default():
+    assert DGTRConfig().translation == "absolute"
+    assert "anchor_query.weight" not in dict(small_model().named_parameters())
+    with pytest.raises(UsageError, match="translation"):
+        DGTRConfig(translation="relative")
+
+
 # ---------------------------------------------------------------- config and input checks
 
 def test_config_round_trip_through_json():

@@ -9,7 +9,11 @@
 ``outputs`` is the contract of :mod:`dgtr.model` (last decoder layer at the top level,
 layers ``0 .. L-2`` in ``aux_outputs``). The heads are shared by every decoder layer:
 
-- translation: ``(2 sigmoid(x) - 1) * translation_range`` per axis (metres);
+- translation: ``(2 sigmoid(x) - 1) * translation_range`` per axis (metres); with
+  ``translation = "anchor"`` (not the paper's) that is an offset from an anchor on the
+  object: a softmax attention of the query over the encoder's ``M`` sampled points, their
+  xyz averaged by it (so the anchor is a convex combination of object points and moves
+  with the object's extent and shape);
 - joints: ``lower + sigmoid(x) * (upper - lower)`` (the hand's joint limits);
 - rotation: ``"quat"``: 4 numbers normalised to a unit quaternion wxyz (``rotation_raw``);
   ``"6d"``: Zhou et al.'s 6-D representation (``rotation_raw`` the network's 6 numbers,
@@ -36,7 +40,7 @@ from dgtr.learning.blocks import mlp
 from dgtr.learning.pointnet2 import GroupingIndices, PointNet2Encoder
 from dgtr.model.transformer import TransformerDecoder
 
-__all__ = ["DGTRConfig", "DGTR", "PositionEmbedding", "build_dgtr", "ROTATION_DIMS", "POS_NORMS"]
+__all__ = ["DGTRConfig", "DGTR", "PositionEmbedding", "build_dgtr", "ROTATION_DIMS", "POS_NORMS", "TRANSLATIONS"]
 
 #: rotation representation -> the rotation head's output width
 ROTATION_DIMS = {"quat": 4, "6d": 6}
@@ -45,6 +49,9 @@ ROTATION_DIMS = {"quat": 4, "6d": 6}
 #: to unit spread per channel, so the memory's positional embedding varies across the
 #: points as much as its features do
 POS_NORMS = ("none", "batch")
+#: the translation head's parameterisation: the paper's absolute position, or an offset from
+#: an attention-weighted anchor on the object's sampled points
+TRANSLATIONS = ("absolute", "anchor")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -70,6 +77,7 @@ class DGTRConfig:
     n_layers: int = 4
     n_queries: int = 16
     translation_range: float = 0.22  # metres, per axis
+    translation: str = "absolute"  # "anchor": an offset from an attention-weighted object point (not the paper's)
     rotation: str = "quat"
     head_hidden: int = 256  # the heads are Linear-ReLU-Linear-ReLU-Linear
 
@@ -79,6 +87,8 @@ class DGTRConfig:
         object.__setattr__(self, "sa_mlps", tuple(tuple(int(v) for v in m) for m in self.sa_mlps))
         if self.pos_norm not in POS_NORMS:
             raise UsageError(f"DGTRConfig.pos_norm: {self.pos_norm!r}, expected one of {list(POS_NORMS)}")
+        if self.translation not in TRANSLATIONS:
+            raise UsageError(f"DGTRConfig.translation: {self.translation!r}, expected one of {list(TRANSLATIONS)}")
         if self.rotation not in ROTATION_DIMS:
             raise UsageError(f"DGTRConfig.rotation: {self.rotation!r}, expected one of {sorted(ROTATION_DIMS)}")
         if not len(self.sa_centroids) == len(self.sa_k) == len(self.sa_mlps) >= 1:
@@ -124,13 +134,15 @@ class DGTR(nn.Module):
         encoder: a :class:`PointNet2Encoder` whose ``out_channels`` is ``d_model``.
         decoder: a :class:`TransformerDecoder` of width ``d_model``.
         pos_hidden: hidden widths of the position MLP ``3 -> ... -> d_model``.
-        n_queries, d_model, head_hidden, translation_range, rotation.
+        n_queries, d_model, head_hidden, translation_range, rotation, pos_norm, translation.
     """
 
     def __init__(self, encoder: PointNet2Encoder, decoder: TransformerDecoder, *, pos_hidden: tuple[int, ...],
                  n_queries: int, d_model: int, head_hidden: int, translation_range: float, rotation: str,
-                 pos_norm: str = "none"):
+                 pos_norm: str = "none", translation: str = "absolute"):
         super().__init__()
+        if translation not in TRANSLATIONS:
+            raise UsageError(f"translation: {translation!r}, expected one of {list(TRANSLATIONS)}")
         if rotation not in ROTATION_DIMS:
             raise UsageError(f"rotation: {rotation!r}, expected one of {sorted(ROTATION_DIMS)}")
         self.encoder, self.decoder = encoder, decoder
@@ -141,6 +153,10 @@ class DGTR(nn.Module):
         self.query_embedding = nn.Parameter(torch.empty(n_queries, d_model))
         nn.init.normal_(self.query_embedding)  # nn.Embedding's initialisation, DETR's query_embed
         self.translation_head = mlp([d_model, head_hidden, head_hidden, 3])
+        self.translation = translation
+        if translation == "anchor":  # the anchor's attention: queries from the decoder, keys from the memory
+            self.anchor_query = nn.Linear(d_model, d_model)
+            self.anchor_key = nn.Linear(d_model, d_model)
         self.rotation_head = mlp([d_model, head_hidden, head_hidden, ROTATION_DIMS[rotation]])
         self.joints_head = mlp([d_model, head_hidden, head_hidden, NUM_JOINTS])
         self.rotation, self.translation_range = rotation, float(translation_range)
@@ -191,16 +207,28 @@ class DGTR(nn.Module):
         query_pos = self.query_embedding.unsqueeze(0).expand(B, -1, -1)  # (B, N, D)
         hs = self.decoder(torch.zeros_like(query_pos), memory, memory_pos, query_pos)  # L x (B, N, D)
         with torch.autocast(points.device.type, enabled=False):  # heads and rotations in float32 or wider
-            h = torch.stack(hs)  # (L, B, N, D)
-            heads = self._heads(h.float() if h.dtype in (torch.float16, torch.bfloat16) else h)  # each (L, B, N, ...)
+            h = _wide(torch.stack(hs))  # (L, B, N, D)
+            anchor = (self._anchor(h, _wide(memory + memory_pos), _wide(xyz)) if self.translation == "anchor"
+                      else None)
+            heads = self._heads(h, anchor)  # each (L, B, N, ...)
         layers = [{key: value[i] for key, value in heads.items()} for i in range(len(hs))]
         out: dict[str, Any] = dict(layers[-1])
         out["aux_outputs"] = layers[:-1]
         return out
 
-    def _heads(self, h: torch.Tensor) -> dict[str, torch.Tensor]:
-        """``h (..., D)`` -> translation ``(..., 3)``, rotation ``(..., 3, 3)``,
-        rotation_raw ``(..., 4 or 6)``, joints ``(..., 22)``."""
+    def _anchor(self, h: torch.Tensor, keys: torch.Tensor, xyz: torch.Tensor) -> torch.Tensor:
+        """``h (L, B, N, D)``, ``keys (B, M, D)`` (memory + its positional embedding),
+        ``xyz (B, M, 3)`` -> each query's anchor ``(L, B, N, 3)``: the points' xyz averaged
+        by the softmax over ``M`` of the scaled dot product of ``anchor_query(h)`` and
+        ``anchor_key(keys)``."""
+        logits = torch.einsum("lbnd,bmd->lbnm", self.anchor_query(h), self.anchor_key(keys))
+        weights = torch.softmax(logits / math.sqrt(h.shape[-1]), dim=-1)
+        return torch.einsum("lbnm,bmc->lbnc", weights, xyz.to(weights.dtype))
+
+    def _heads(self, h: torch.Tensor, anchor: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+        """``h (..., D)`` (and the ``(..., 3)`` anchor with ``translation = "anchor"``) ->
+        translation ``(..., 3)``, rotation ``(..., 3, 3)``, rotation_raw ``(..., 4 or 6)``,
+        joints ``(..., 22)``."""
         translation = (2 * torch.sigmoid(self.translation_head(h)) - 1) * self.translation_range
         unit = torch.sigmoid(self.joints_head(h))
         joints = self.joint_lower.to(unit.dtype) + unit * (self.joint_upper - self.joint_lower).to(unit.dtype)
@@ -210,6 +238,8 @@ class DGTR(nn.Module):
             rotation = quaternion_to_matrix(raw)
         else:
             rotation = rot6d_to_matrix(raw)
+        if anchor is not None:
+            translation = anchor + translation
         return dict(translation=translation, rotation=rotation, rotation_raw=raw, joints=joints)
 
     @torch.no_grad()
@@ -242,6 +272,11 @@ class DGTR(nn.Module):
                            out["joints"][b].to(points.dtype), s[b].expand(N).clone()) for b in range(B)]
 
 
+def _wide(x: torch.Tensor) -> torch.Tensor:
+    """float16/bfloat16 -> float32 (the heads' precision); wider dtypes unchanged."""
+    return x.float() if x.dtype in (torch.float16, torch.bfloat16) else x
+
+
 class PositionEmbedding(nn.Module):
     """``Linear -> BatchNorm -> ReLU`` per hidden layer, then a ``Linear``: ``xyz (B, M, 3)
     -> (B, M, D)``, BatchNorm over the ``B * M`` memory points (``pos_norm = "batch"``)."""
@@ -268,4 +303,4 @@ def build_dgtr(config: DGTRConfig) -> DGTR:
                                  dropout=c.dropout, value_pos=c.value_pos)
     return DGTR(encoder, decoder, pos_hidden=c.pos_hidden, n_queries=c.n_queries, d_model=c.d_model,
                 head_hidden=c.head_hidden, translation_range=c.translation_range, rotation=c.rotation,
-                pos_norm=c.pos_norm)
+                pos_norm=c.pos_norm, translation=c.translation)
