@@ -144,6 +144,19 @@ def test_the_config_hash_follows_the_training_config():
     assert runner.config_hash(q4.method, runner.training_config(q4)[1]) == h
 
 
+def test_an_option_added_at_its_neutral_default_keeps_the_cached_trainings_keys():
+    """The cache keys the committed tables name (results/experiments/*/table.md) stay
+    valid when a config field is added whose default changes nothing
+    (``runner.HASH_NEUTRAL``); the field at another value is another training."""
+    keys = {("dsmt", "dsmt"): "e9d2d18435c30c2e", ("dsmt", "no_static"): "122b60f2dbac011b",
+            ("lambda-pen", "pen0"): "f170bbac0cea0d44", ("lambda-pen", "ramp"): "90c6bd2a28f36666"}
+    for (name, training), key in keys.items():
+        t = load_experiment(name).resolved(quick=False).trainings[training]
+        cfg = runner.training_config(t)[1]
+        assert runner.config_hash(t.method, cfg) == key, (name, training)
+        assert runner.config_hash(t.method, cfg.override(['model.translation="anchor"'])) != key
+
+
 def test_the_dsmt_ablation_options_reach_the_recipe():
     from dgtr.model.config import TrainConfig
     from dgtr.model.dsmt import DSMT

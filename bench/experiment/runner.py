@@ -34,10 +34,22 @@ from dgtr.learning.trainer import Trainer
 __all__ = ["config_hash", "TrainedRun", "train_all", "run_folders", "run_experiment"]
 
 
+#: (section, key) -> value: config fields added after trainings were cached under keys
+#: that did not have them, each with the value that reproduces the training before it.
+#: A field at that value is left out of the hash, so adding an option whose default
+#: changes nothing keeps every cached training (and the hashes the committed tables name).
+HASH_NEUTRAL = {("model", "translation"): "absolute"}
+
+
 def config_hash(method: str, config) -> str:
     """The first 16 hex digits of the sha256 of ``method`` and ``config.to_dict()`` as
-    canonical JSON (sorted keys): the training's cache key."""
-    doc = json.dumps(dict(method=method, config=config.to_dict()), sort_keys=True, separators=(",", ":"))
+    canonical JSON (sorted keys), less the :data:`HASH_NEUTRAL` fields at their neutral
+    value: the training's cache key."""
+    d = config.to_dict()
+    for (section, key), neutral in HASH_NEUTRAL.items():
+        if section in d and key in d[section] and d[section][key] == neutral:
+            d[section] = {k: v for k, v in d[section].items() if k != key}
+    doc = json.dumps(dict(method=method, config=d), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(doc.encode()).hexdigest()[:16]
 
 
