@@ -249,10 +249,10 @@ def test_value_pos_lets_cross_attention_read_where_the_points_are(value_pos):
 # ---------------------------------------------------------------- translation = "anchor"
 
 def test_anchor_translation_sits_on_the_object_and_follows_it():
-    """With the offset head's output zeroed, each translation is a convex combination of
-    the encoder's sampled points: inside the cloud's box, and scaled with the cloud (the
-    PointNet++ features see relative xyz only, so a 2x cloud moves its anchors 2x only if
-    the head really reads the points' positions)."""
+    """With the offset head's output zeroed, each translation is the anchor alone, a convex
+    combination of the encoder's sampled points: inside the cloud's box, and moved when the
+    cloud is scaled. The absolute head, zeroed the same way, predicts the origin for any
+    object: the test fails if the anchor does not reach the output."""
     model = small_model(translation="anchor", dropout=0.0).eval()
     last = model.translation_head[-1]
     with torch.no_grad():

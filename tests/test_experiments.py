@@ -153,7 +153,9 @@ def test_an_option_added_at_its_neutral_default_keeps_the_cached_trainings_keys(
     for (name, training), key in keys.items():
         t = load_experiment(name).resolved(quick=False).trainings[training]
         cfg = runner.training_config(t)[1]
-        assert runner.config_hash(t.method, cfg) == key, (name, training)
+        assert runner.config_hash(t.method, cfg) == key, (
+            f"{name}/{training}: its cache key moved; a config field added at a default that changes "
+            "nothing belongs in bench.experiment.runner.HASH_NEUTRAL")
         assert runner.config_hash(t.method, cfg.override(['model.translation="anchor"'])) != key
 
 
