@@ -38,10 +38,11 @@ N_GRASPS = 16
 
 #: the old defaults (before the [learning] issue's faster AB-TTA), spelled out
 # (moderate_translation=True: the translation frozen, the default until a44bc06, when results/tta_val was made)
-OLD = dict(steps=200, lr_joints=5e-3, lr_rotation=1e-3, lr_schedule="constant", nearest_candidates=0, pen_margin=0.0,
-           moderate_translation=True)
-#: the same computation as OLD, through the exact shortcuts (CloudNeighbours, NearHand)
-EXACT = dict(nearest_candidates=32, pen_margin=0.01)
+OLD = dict(steps=200, lr_joints=5e-3, lr_rotation=1e-3, lr_schedule="constant", nearest_candidates=0, nearest_tree=False,
+           pen_margin=0.0, moderate_translation=True)
+#: the same computation as OLD, through the exact shortcuts (CloudNeighbours then, CloudTree on the CPU now;
+#: the pen culling was NearHand's points within 1 cm of the bounding spheres then, InsidePairs' pairs now)
+EXACT = dict(nearest_candidates=32, nearest_tree=True, pen_margin=0.01)
 SETTINGS = {
     "none": None,  # the starting grasps themselves
     "old200": {**OLD, **EXACT},

@@ -11,7 +11,7 @@ import torch
 from dgtr.grasp import GraspBatch
 from dgtr.hand.penetration import object_penetration, penetration_energy
 from dgtr.model.tta import TTAConfig, run_ab_tta, tta_loss_terms
-from dgtr.model.tta_cloud import CloudNeighbours, NearHand, nearest_cloud_distance
+from dgtr.model.tta_cloud import CloudNeighbours, CloudTree, InsidePairs, nearest_cloud_distance
 
 PUSH = 0.007  # m along the palm normal
 
@@ -39,13 +39,16 @@ def _walk(start: GraspBatch, n: int, step: float, seed: int = 0) -> list[GraspBa
     return out
 
 
-def test_neighbours_equal_the_whole_cloud_search(hand64, obj_grasps):
+@pytest.mark.parametrize("kind", ["candidates", "tree"])
+def test_neighbours_equal_the_whole_cloud_search(hand64, obj_grasps, kind):
     _, start, cloud = obj_grasps
     start = start.to(dtype=torch.float64)
-    points = cloud.double()[None].expand(len(start), -1, -1)
+    points = cloud.double()[None].expand(len(start), -1, -1).clone()
+    points[1] = points[1] * 1.1  # two distinct clouds: the tree groups grasps by their cloud
     tau = 0.01
     coarse = nearest_cloud_distance(hand64.contact_candidates(hand64.link_poses(start)), points) < tau
-    nb = CloudNeighbours(points, candidates=8, far=tau)  # a short list: many refreshes
+    nb = (CloudNeighbours(points, candidates=8, far=tau) if kind == "candidates"  # a short list: many refreshes
+          else CloudTree(points, far=tau))
     for g in _walk(start, 25, 0.02):
         q = hand64.contact_candidates(hand64.link_poses(g)).requires_grad_(True)  # (B, K, 3)
         full = nearest_cloud_distance(q, points)
@@ -56,36 +59,61 @@ def test_neighbours_equal_the_whole_cloud_search(hand64, obj_grasps):
         grad_full, = torch.autograd.grad((full * needed).sum(), q)
         grad_fast, = torch.autograd.grad((fast * needed).sum(), q)
         torch.testing.assert_close(grad_fast, grad_full, rtol=0, atol=1e-12)
-    assert len(start) * 140 < nb.refreshed < 25 * len(start) * 140  # it did refresh, not every keypoint each call
+    if kind == "candidates":
+        assert len(start) * 140 < nb.refreshed < 25 * len(start) * 140  # it did refresh, not every keypoint each call
+    else:
+        assert len(nb.trees) == 2 and nb.members[1].tolist() == [1]
 
 
-def test_near_hand_penetration_equals_the_whole_cloud(hand64, obj_grasps):
+def _palm_walk(start: GraspBatch, n: int, step: float, seed: int = 0) -> list[GraspBatch]:
+    """``n`` grasps a random walk away from ``start``: joint steps ``step`` rad, palm turns
+    ``step / 4`` rad and palm moves ``step / 20`` m a step (the pairs' bound has a rotation
+    term and a translation term: both must be exercised)."""
+    from dgtr.geometry.rotations import axis_angle_to_matrix
+
+    g = torch.Generator().manual_seed(seed)
+    out, cur = [], start
+    for _ in range(n):
+        rnd = lambda shape: torch.randn(shape, generator=g, dtype=start.joints.dtype)  # noqa: E731
+        cur = dataclasses.replace(cur, joints=cur.joints + step * rnd(cur.joints.shape),
+                                  rotation=cur.rotation @ axis_angle_to_matrix(step / 4 * rnd((len(cur), 3))),
+                                  translation=cur.translation + step / 20 * rnd((len(cur), 3)))
+        out.append(cur)
+    return out
+
+
+def test_inside_pairs_penetration_equals_the_whole_cloud(hand64, obj_grasps):
     _, start, cloud = obj_grasps
     start = start.to(dtype=torch.float64)
     points = cloud.double()[None].expand(len(start), -1, -1)
-    near = NearHand(points, margin=0.004)
+    pairs = InsidePairs(hand64, points, margin=0.004)
     inside = 0
-    for g in _walk(start, 20, 0.03, seed=1):
+    for g in _palm_walk(start, 20, 0.008, seed=1):
         joints = g.joints.clone().requires_grad_(True)
         T = hand64.link_poses(dataclasses.replace(g, joints=joints))
         full = penetration_energy(hand64, T, points)
-        culled = penetration_energy(hand64, T, near.points(*hand64.bounding_spheres(T)))
+        culled = pairs.energy(T)
         torch.testing.assert_close(culled, full, rtol=1e-12, atol=1e-15)
         g_full, = torch.autograd.grad(full.sum(), joints, retain_graph=True)
         g_culled, = torch.autograd.grad(culled.sum(), joints)
         torch.testing.assert_close(g_culled, g_full, rtol=1e-10, atol=1e-12)
+        depth, prim = hand64.depth_inside(T.detach(), points, return_primitive=True)
+        fast_depth, fast_prim = pairs.depth_inside(T)
+        torch.testing.assert_close(fast_depth, depth, rtol=0, atol=1e-15)
+        assert torch.equal(fast_prim >= 0, prim >= 0)
         inside += int((full > 0).sum())
-        assert near.points(*hand64.bounding_spheres(T)).shape[1] < points.shape[1]  # it culls
-    assert inside > 0 and near.refreshed > 1  # something was inside; the hand moved past the margin
+        c, r = hand64.bounding_spheres(T.detach())
+        assert len(pairs.b) < int(((points[:, :, None] - c[:, None]).norm(dim=-1) < r).sum())  # tighter than the spheres
+    assert inside > 0 and len(start) < pairs.refreshed < 20 * len(start)  # re-chosen, not on every call
 
 
 def test_loss_terms_and_gradient_equal_with_and_without_the_shortcuts(hand64, obj_grasps):
     _, start, cloud = obj_grasps
     start = start.to(dtype=torch.float64)
     points = cloud.double()[None].expand(len(start), -1, -1)
-    cfg = TTAConfig(nearest_candidates=0, pen_margin=0.0)
+    cfg = TTAConfig(nearest_candidates=0, nearest_tree=False, pen_margin=0.0)
     coarse = nearest_cloud_distance(hand64.contact_candidates(hand64.link_poses(start)), points) < cfg.tau
-    nb, near = CloudNeighbours(points, candidates=16, far=cfg.tau), NearHand(points, margin=0.005)
+    nb, near = CloudNeighbours(points, candidates=16, far=cfg.tau), InsidePairs(hand64, points, margin=0.005)
     for g in _walk(start, 10, 0.02, seed=2):
         joints = g.joints.clone().requires_grad_(True)
         grasp = dataclasses.replace(g, joints=joints)
@@ -101,13 +129,16 @@ def test_loss_terms_and_gradient_equal_with_and_without_the_shortcuts(hand64, ob
 def test_the_shortcuts_change_no_result(hand64, obj_grasps):
     _, start, cloud = obj_grasps
     start, cloud = start.to(dtype=torch.float64), cloud.double()
-    slow = dataclasses.replace(TTAConfig(), steps=15, nearest_candidates=0, pen_margin=0.0)
+    slow = dataclasses.replace(TTAConfig(), steps=15, nearest_candidates=0, nearest_tree=False, pen_margin=0.0)
     fast = dataclasses.replace(slow, nearest_candidates=TTAConfig().nearest_candidates or 32,
-                               pen_margin=TTAConfig().pen_margin or 0.01)
-    a, b = run_ab_tta(hand64, start, cloud, slow, history=True), run_ab_tta(hand64, start, cloud, fast, history=True)
-    for name in ("pen", "dist", "spen", "total", "n_selected"):
-        torch.testing.assert_close(b.history[name], a.history[name], rtol=1e-8, atol=1e-10)
-    torch.testing.assert_close(b.grasps.joints, a.grasps.joints, rtol=0, atol=1e-8)
+                               nearest_tree=True, pen_margin=TTAConfig().pen_margin or 0.005)
+    candidates = dataclasses.replace(fast, nearest_tree=False)
+    a = run_ab_tta(hand64, start, cloud, slow, history=True)
+    for b in (run_ab_tta(hand64, start, cloud, fast, history=True),
+              run_ab_tta(hand64, start, cloud, candidates, history=True)):
+        for name in ("pen", "dist", "spen", "total", "n_selected"):
+            torch.testing.assert_close(b.history[name], a.history[name], rtol=1e-8, atol=1e-10)
+        torch.testing.assert_close(b.grasps.joints, a.grasps.joints, rtol=0, atol=1e-8)
 
 
 def test_default_ab_tta_lifts_a_pushed_grasp_out(hand32, obj_grasps):

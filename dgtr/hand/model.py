@@ -351,12 +351,30 @@ class HandModel:
         return torch.where(self.geom_kind[geom] == CAPSULE, capsule_signed_distance(q, size[:, 0], size[:, 1]),
                            box_signed_distance(q, size))
 
+    def primitive_poses(self, T_obj_link: torch.Tensor) -> torch.Tensor:
+        """``T_obj_link (B, L, 4, 4)`` -> ``(B, G, 4, 4)``: each collision primitive's frame in
+        the object frame (the frame :meth:`primitive_pair_signed_distance` takes)."""
+        return T_obj_link[:, self.geom_link] @ self._t["T_link_geom"]
+
+    def primitive_pair_signed_distance(self, T_obj_geom: torch.Tensor, points: torch.Tensor,
+                                       geom: torch.Tensor) -> torch.Tensor:
+        """``T_obj_geom (M, 4, 4)`` (rows of :meth:`primitive_poses`) of primitives ``geom (M,)``,
+        ``points (M, 3)`` -> ``(M,)`` signed distance of each point to its primitive (positive
+        inside); the numbers :meth:`depth_inside` computes for the same pairs."""
+        return self._pair_signed_distance(T_obj_geom, points, geom)
+
+    @property
+    def bounding_radii(self) -> torch.Tensor:
+        """``(G,)``: each primitive's bounding-sphere radius about its frame's origin, with
+        :meth:`depth_inside`'s 1 mm slack."""
+        return self._t["geom_bound2"].sqrt()
+
     def bounding_spheres(self, T_obj_link: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``T_obj_link (B, L, 4, 4)`` -> ``(centres (B, G, 3), radii (G,))``: each primitive's
         bounding sphere in the object frame, with :meth:`depth_inside`'s 1 mm slack; a point
         outside every sphere is outside the hand."""
         T_obj_geom = T_obj_link[:, self.geom_link] @ self._t["T_link_geom"]  # (B, G, 4, 4)
-        return T_obj_geom[..., :3, 3], self._t["geom_bound2"].sqrt()
+        return T_obj_geom[..., :3, 3], self.bounding_radii
 
     def pair_signed_distance(self, T_obj_link: torch.Tensor, points: torch.Tensor, batch: torch.Tensor,
                              geom: torch.Tensor) -> torch.Tensor:

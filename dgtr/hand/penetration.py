@@ -35,7 +35,7 @@ import torch
 
 from dgtr.grasp import GraspBatch
 
-__all__ = ["object_penetration", "hand_in_object_depth", "penetration_energy", "sum_inside", "penetration_points",
+__all__ = ["object_penetration", "hand_in_object_depth", "penetration_energy", "energy_of_deepest", "sum_inside", "penetration_points",
            "PEN_POINTS", "PEN_SEED", "HAND_DEPTH_POINTS"]
 
 PEN_POINTS = 4096
@@ -154,6 +154,15 @@ def penetration_energy(hand, T_obj_link: torch.Tensor, points: torch.Tensor, *,
         return sum_inside(sd_all, lambda idx: hand.signed_distance(
             T_obj_link, points.gather(1, idx[..., None].expand(-1, -1, 3))), T_obj_link, exponent=exponent)
     depth, prim = hand.depth_inside(T_obj_link.detach(), points.detach(), return_primitive=True)
+    return energy_of_deepest(hand, T_obj_link, points, depth, prim, exponent=exponent)
+
+
+def energy_of_deepest(hand, T_obj_link: torch.Tensor, points: torch.Tensor, depth: torch.Tensor,
+                      prim: torch.Tensor, *, exponent: float = 1.0) -> torch.Tensor:
+    """:func:`penetration_energy` from its gradient-free pass: ``depth (B, P)`` and ``prim
+    (B, P)`` as :meth:`HandModel.depth_inside` returns them (with ``return_primitive``) for
+    ``points (B, P, 3)``; one differentiable (point, primitive) pair per point inside.
+    Returns ``(B,)``."""
     b, p = torch.nonzero(depth > 0, as_tuple=True)
     out = T_obj_link.new_zeros(len(T_obj_link)) + 0 * T_obj_link.sum()  # keeps the graph connected
     if len(b):

@@ -54,11 +54,13 @@ chosen here (every one is a :class:`TTAConfig` field, and a ``tta_<field>`` opti
   moves each coordinate by at most about its lr per step, so 100 steps can flex a joint
   ~0.5 rad (a fingertip ~1-2 cm: enough to undo a 5-8 mm push) and turn the palm ~0.1 rad.
 - **How each step is computed** (the same terms and gradients as the whole cloud, to
-  float rounding; tests): the nearest cloud point of a keypoint from its 32 kept
-  candidates (``nearest_candidates``, :class:`~dgtr.model.tta_cloud.CloudNeighbours`),
-  and ``L_pen`` over the cloud points within 1 cm of the hand's bounding spheres
-  (``pen_margin``, :class:`~dgtr.model.tta_cloud.NearHand`); ``0`` for either is the
-  whole cloud every step (the old computation).
+  float rounding; tests): on the CPU, the nearest cloud point of a keypoint from a k-d
+  tree of the cloud (``nearest_tree``, :class:`~dgtr.model.tta_cloud.CloudTree`);
+  elsewhere, or with ``nearest_tree=False``, from its 32 kept candidates
+  (``nearest_candidates``, :class:`~dgtr.model.tta_cloud.CloudNeighbours`); and
+  ``L_pen`` from the (cloud point, primitive) pairs within 5 mm of being inside
+  (``pen_margin``, :class:`~dgtr.model.tta_cloud.InsidePairs`). ``nearest_tree=False,
+  nearest_candidates=0, pen_margin=0`` is the whole cloud every step (the old computation).
 
 Chosen on validation: the shipped weights on the 10 validation objects of ``mini:train``
 (``dgtr/model/weights/dgtr_mini/split.json``'s ``val``), from two starts -- the raw
@@ -113,7 +115,7 @@ from dgtr.geometry.rotations import axis_angle_to_matrix
 from dgtr.grasp import GraspBatch
 from dgtr.hand.joints import clamp_joints
 from dgtr.hand.penetration import penetration_energy
-from dgtr.model.tta_cloud import PAD_DISTANCE, CloudNeighbours, NearHand, nearest_cloud_distance
+from dgtr.model.tta_cloud import PAD_DISTANCE, CloudNeighbours, CloudTree, InsidePairs, nearest_cloud_distance
 
 __all__ = ["TTAConfig", "TTAResult", "ab_tta", "run_ab_tta", "tta_loss_terms", "stack_clouds",
            "nearest_cloud_distance", "LOSS_TERMS", "PAD_DISTANCE"]
@@ -146,7 +148,8 @@ class TTAConfig:
     pen_exponent: float = 1.0  # per-point power of the depth in L_pen (1: metres, like L_tta-dist)
     lr_schedule: str = "constant"  # "constant" or "cosine" (each lr times (1 + cos(pi i / steps)) / 2 at step i)
     nearest_candidates: int = 32  # cloud points kept per keypoint (CloudNeighbours); 0: search the whole cloud each step
-    pen_margin: float = 0.01  # m: L_pen over the cloud points this near the hand (NearHand); 0: the whole cloud each step
+    nearest_tree: bool = True  # on the CPU, a k-d tree per cloud (CloudTree) instead of CloudNeighbours; the same terms
+    pen_margin: float = 0.005  # m: L_pen from the (point, primitive) pairs this near being inside (InsidePairs); 0: every step anew
     chunk: int = 128  # grasps optimised together (results do not depend on it; raise it on a GPU)
 
     def __post_init__(self) -> None:
@@ -224,8 +227,8 @@ def _keypoints(hand, T_obj_link: torch.Tensor, which: str) -> torch.Tensor:
 
 
 def tta_loss_terms(hand, grasps: GraspBatch, points: torch.Tensor, config: TTAConfig,
-                   coarse_near: torch.Tensor | None = None, neighbours: CloudNeighbours | None = None,
-                   near_hand: NearHand | None = None) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+                   coarse_near: torch.Tensor | None = None, neighbours: CloudNeighbours | CloudTree | None = None,
+                   inside: InsidePairs | None = None) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
     """The AB-TTA terms of ``B`` grasps.
 
     Args:
@@ -235,11 +238,12 @@ def tta_loss_terms(hand, grasps: GraspBatch, points: torch.Tensor, config: TTACo
         config: :class:`TTAConfig` (``tau``, ``distance``, ``keypoints``, the alphas).
         coarse_near: ``(B, K)`` bool, keypoints within ``tau`` in the coarse grasp (the
             generalised distance); ``None`` = vanilla.
-        neighbours: a :class:`~dgtr.model.nearest.CloudNeighbours` of ``points`` with
-            ``far = tau`` (the same terms and gradients, from a few candidates per
-            keypoint); ``None``: every keypoint against the whole cloud.
-        near_hand: a :class:`~dgtr.model.tta_cloud.NearHand` of ``points``: ``L_pen``
-            over the points it keeps (the same term); ``None``: over the whole cloud.
+        neighbours: a :class:`~dgtr.model.tta_cloud.CloudNeighbours` or
+            :class:`~dgtr.model.tta_cloud.CloudTree` of ``points`` with ``far = tau`` (the
+            same terms and gradients); ``None``: every keypoint against the whole cloud.
+        inside: an :class:`~dgtr.model.tta_cloud.InsidePairs` of ``points``: ``L_pen``
+            from the (point, primitive) pairs it keeps (the same term); ``None``: the whole
+            cloud against every primitive's bounding sphere.
 
     Returns:
         ``({"pen", "dist", "spen", "total"}: each (B,), near (B, K) bool)``: ``near`` is the
@@ -252,8 +256,8 @@ def tta_loss_terms(hand, grasps: GraspBatch, points: torch.Tensor, config: TTACo
     near = d.detach() < config.tau
     selected = near if coarse_near is None else near | coarse_near
     terms = {
-        "pen": penetration_energy(hand, T, points if near_hand is None else near_hand.points(*hand.bounding_spheres(T)),
-                                  exponent=config.pen_exponent),
+        "pen": (penetration_energy(hand, T, points, exponent=config.pen_exponent) if inside is None
+                else inside.energy(T, exponent=config.pen_exponent)),
         "dist": (d * selected).sum(-1),
         "spen": hand.self_penetration_energy(T),
     }
@@ -285,9 +289,13 @@ def _optimise(hand, grasps: GraspBatch, points: torch.Tensor, config: TTAConfig,
         with torch.no_grad():
             T = hand.link_poses(grasps)
             coarse_near = nearest_cloud_distance(_keypoints(hand, T, config.keypoints), points) < config.tau
-    neighbours = (CloudNeighbours(points, candidates=config.nearest_candidates, far=config.tau)
-                  if config.nearest_candidates else None)
-    near_hand = NearHand(points, margin=config.pen_margin) if config.pen_margin else None
+    if config.nearest_tree and points.device.type == "cpu":
+        neighbours = CloudTree(points, far=config.tau)
+    elif config.nearest_candidates:
+        neighbours = CloudNeighbours(points, candidates=config.nearest_candidates, far=config.tau)
+    else:
+        neighbours = None
+    inside = InsidePairs(hand, points, margin=config.pen_margin) if config.pen_margin else None
     schedule = _SCHEDULES[config.lr_schedule]
     base_lr = [group["lr"] for group in opt.param_groups]
 
@@ -300,7 +308,7 @@ def _optimise(hand, grasps: GraspBatch, points: torch.Tensor, config: TTAConfig,
 
     for i in range(config.steps):
         opt.zero_grad(set_to_none=True)
-        terms, near = tta_loss_terms(hand, current(), points, config, coarse_near, neighbours, near_hand)
+        terms, near = tta_loss_terms(hand, current(), points, config, coarse_near, neighbours, inside)
         record(terms, near)
         terms["total"].sum().backward()
         for group, lr in zip(opt.param_groups, base_lr):
@@ -311,7 +319,7 @@ def _optimise(hand, grasps: GraspBatch, points: torch.Tensor, config: TTAConfig,
     with torch.no_grad():
         out = current()
         if history is not None:
-            record(*tta_loss_terms(hand, out, points, config, coarse_near, neighbours, near_hand))
+            record(*tta_loss_terms(hand, out, points, config, coarse_near, neighbours, inside))
     return GraspBatch(out.translation.detach(), out.rotation.detach(), out.joints.detach(), grasps.scale)
 
 

@@ -5,10 +5,13 @@ approximations: they give the terms the whole cloud gives, to float rounding (te
 - :func:`nearest_cloud_distance`: the reference, every query against every cloud point.
 - :class:`CloudNeighbours`: the same distances over an optimisation, from a short list of
   candidate cloud points per keypoint, refreshed only when a keypoint has moved too far
-  for the list to be sure to hold its nearest point.
-- :class:`NearHand`: the cloud points within a margin of the hand's primitives'
-  bounding spheres, kept until a primitive moves more than the margin; the others are
-  outside the hand, so they add nothing to the penetration term (value or gradient).
+  for the list to be sure to hold its nearest point (any device).
+- :class:`CloudTree`: the same distances from a k-d tree per distinct cloud
+  (``scipy.spatial.cKDTree``, CPU): each call finds every keypoint's nearest point anew.
+- :class:`InsidePairs`: the (cloud point, primitive) pairs whose signed distance is above
+  ``-margin``, kept per grasp until one of its primitives may have moved a point by
+  ``margin``; the others are outside the hand, so they add nothing to the penetration
+  term (value or gradient), which is computed from the kept pairs alone.
 
 Why the candidate list is exact. At a refresh the keypoint sits at ``q0``; its ``M``
 nearest cloud points are kept, the nearest at ``d1`` and the ``M``-th at ``rM``. Later the
@@ -18,6 +21,15 @@ whenever ``d1 + 2 delta <= rM``. And ``d(q) >= d1 - delta``, so a keypoint with 
 >= far`` is at least ``far`` from the cloud whatever the list holds: AB-TTA asks only
 whether such a keypoint is within ``tau``, not how far it is.
 
+Why the pairs are exact. A primitive's signed distance ``sd(p) = f(T^-1 p)`` has a
+1-Lipschitz ``f`` (capsules and boxes: exact distance fields). When its pose goes from
+``(R0, t0)`` to ``(R, t)``, a point ``p`` at ``x = R0^T (p - t0)`` in the old frame moves in
+the primitive's frame by ``|R^T ((R0 - R) x + t0 - t)| <= |R - R0|_F |x| + |t - t0|``. So
+with ``delta = |R - R0|_F (rho + margin) + |t - t0|`` (``rho`` the bounding radius): a pair
+within ``rho + margin`` of the old centre and ``sd <= -margin`` then is outside now while
+``delta < margin``; a pair farther than ``rho + margin`` is farther than ``rho`` now (the
+centre moved less than ``margin``), outside the bounding sphere, outside the primitive.
+
 Shapes: ``B`` grasps, ``K`` keypoints, ``P`` cloud points, ``M`` candidates per keypoint,
 ``G`` hand primitives.
 """
@@ -25,7 +37,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["nearest_cloud_distance", "nearest_indices", "CloudNeighbours", "NearHand", "PAD_DISTANCE"]
+__all__ = ["nearest_cloud_distance", "nearest_indices", "CloudNeighbours", "CloudTree", "InsidePairs", "PAD_DISTANCE"]
 
 #: clouds are padded with a point this far (m) from the origin: it is never inside a hand
 #: nor the nearest point to one, so it adds nothing to any term
@@ -147,43 +159,137 @@ class CloudNeighbours:
         return torch.where(needed, exact, bound)
 
 
-class NearHand:
-    """The cloud points that may be inside the hand, for a hand that moves a little per call.
+class CloudTree:
+    """Nearest-cloud distances from one k-d tree per distinct cloud (CPU; see the module doc).
 
-    ``points (B, P, 3)``: one cloud per grasp, fixed. ``margin`` (m): the points within
-    ``margin`` of some primitive's bounding sphere are kept; they stay a superset of the
-    points inside the hand while no sphere centre has moved more than ``margin`` since
-    they were chosen (the spheres do not change size). :meth:`points` re-chooses them for
-    every grasp when one has; :attr:`refreshed` counts those calls.
+    ``points (B, P, 3)``: one cloud per grasp, fixed, on the CPU; grasps that share a cloud
+    (equal values) share its tree. :meth:`distance` has :meth:`CloudNeighbours.distance`'s
+    contract: the exact distance (value and gradient) of every keypoint within ``far`` of
+    the cloud or in ``always``, a gradient-free ``far`` for the others. The tree works in
+    float64; the distance it returns is recomputed from the nearest index in ``points``'
+    dtype, so it equals :func:`nearest_cloud_distance` to rounding (two points tied to
+    rounding may swap).
     """
 
-    def __init__(self, points: torch.Tensor, *, margin: float = 0.01) -> None:
+    def __init__(self, points: torch.Tensor, *, far: float = 0.0) -> None:
+        from scipy.spatial import cKDTree
+
+        if points.ndim != 3 or points.shape[-1] != 3:
+            raise ValueError(f"points: expected shape (B, P, 3), got {tuple(points.shape)}")
+        if points.device.type != "cpu":
+            raise ValueError(f"CloudTree works on the CPU; points are on {points.device} (use CloudNeighbours)")
+        self.points, self.far = points, float(far)
+        first: list[int] = []  # one grasp per distinct cloud
+        group = torch.empty(len(points), dtype=torch.long)
+        for i in range(len(points)):
+            same = next((j for j, f in enumerate(first) if torch.equal(points[f], points[i])), None)
+            if same is None:
+                same = len(first)
+                first.append(i)
+            group[i] = same
+        cloud = points.detach().double().numpy()
+        self.trees = [cKDTree(cloud[f]) for f in first]
+        self.members = [(group == j).nonzero().flatten() for j in range(len(first))]
+
+    def distance(self, query: torch.Tensor, always: torch.Tensor | None = None) -> torch.Tensor:
+        """``query (B, K, 3)`` -> ``(B, K)`` (see the class doc)."""
+        import numpy as np
+
+        B, K = query.shape[:2]
+        nearest = torch.zeros(B, K, dtype=torch.long)
+        needed = torch.zeros(B, K, dtype=torch.bool)
+        q = query.detach().double().numpy()
+        must = None if always is None else always.numpy()
+        bound = self.far if self.far > 0 else np.inf
+        for tree, rows in zip(self.trees, self.members):
+            r = rows.numpy()
+            x = q[r].reshape(-1, 3)
+            d, i = tree.query(x, k=1, distance_upper_bound=bound)
+            if must is not None:
+                redo = must[r].reshape(-1) & ~np.isfinite(d)
+                if redo.any():
+                    d[redo], i[redo] = tree.query(x[redo], k=1)
+            found = np.isfinite(d)
+            i[~found] = 0
+            nearest[rows] = torch.from_numpy(i.reshape(len(r), K).astype(np.int64))
+            needed[rows] = torch.from_numpy(found.reshape(len(r), K))
+        if always is not None:
+            needed |= always
+        exact = _distance_to(query, self.points, nearest)
+        return torch.where(needed, exact, exact.new_full((), self.far).expand_as(exact))
+
+
+class InsidePairs:
+    """The (cloud point, primitive) pairs that may be inside the hand, for hands that move a
+    little per call, and the penetration energy from them (see the module doc).
+
+    ``hand``: the :class:`~dgtr.hand.model.HandModel`; ``points (B, P, 3)``: one cloud per
+    grasp, fixed. Each :meth:`energy` call re-chooses the pairs of the grasps whose
+    primitives may have moved a point by ``margin`` since theirs were chosen (all on the
+    first call); :attr:`refreshed` counts grasp refreshes.
+    """
+
+    def __init__(self, hand, points: torch.Tensor, *, margin: float = 0.005) -> None:
         if points.ndim != 3 or points.shape[-1] != 3:
             raise ValueError(f"points: expected shape (B, P, 3), got {tuple(points.shape)}")
         if not margin > 0:
             raise ValueError(f"margin: expected > 0, got {margin!r}")
-        self.cloud, self.margin = points, float(margin)
-        self.anchor = self.kept = None
+        self.hand, self.cloud, self.margin = hand, points, float(margin)
+        self.reach = hand.bounding_radii.to(points.dtype) + self.margin  # (G,)
+        self.anchor = None  # (B, G, 4, 4): each grasp's primitive poses when its pairs were chosen
+        empty = torch.zeros(0, dtype=torch.long, device=points.device)
+        self.b = self.p = self.g = empty  # (M,) each: the kept pairs
         self.refreshed = 0
 
-    def points(self, centres: torch.Tensor, radii: torch.Tensor) -> torch.Tensor:
-        """``centres (B, G, 3)``, ``radii (G,)`` (:meth:`HandModel.bounding_spheres`) ->
-        ``(B, P', 3)``: every cloud point inside those spheres, and some others, padded with
-        :data:`PAD_DISTANCE` points (gradient-free: the cloud is fixed)."""
+    def _choose(self, T_geom: torch.Tensor, rows: torch.Tensor) -> None:
+        """Re-choose the pairs of grasps ``rows (r,)`` at primitive poses ``T_geom (B, G, 4, 4)``."""
+        cloud, t = self.cloud[rows], T_geom[rows, :, :3, 3]  # (r, P, 3), (r, G, 3)
+        # |p - t|^2 - reach^2 per pair, (r, P, G), in one product (as HandModel.depth_inside)
+        pa = torch.cat([cloud, (cloud * cloud).sum(-1, keepdim=True), cloud.new_ones(cloud.shape[:2] + (1,))], -1)
+        ta = torch.cat([-2 * t, t.new_ones(t.shape[:2] + (1,)),
+                        (t * t).sum(-1, keepdim=True) - (self.reach * self.reach)[:, None]], -1)
+        i, p, g = torch.nonzero(torch.bmm(pa, ta.transpose(1, 2)) < 0, as_tuple=True)
+        b = rows[i]
+        sd = self.hand.primitive_pair_signed_distance(T_geom[b, g], self.cloud[b, p], g)
+        keep = sd > -self.margin
+        drop = torch.isin(self.b, rows)
+        self.b = torch.cat([self.b[~drop], b[keep]])
+        self.p = torch.cat([self.p[~drop], p[keep]])
+        self.g = torch.cat([self.g[~drop], g[keep]])
+        self.anchor[rows] = T_geom[rows]
+        self.refreshed += len(rows)
+
+    def depth_inside(self, T_obj_link: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``T_obj_link (B, L, 4, 4)`` -> ``(depth (B, P), primitive (B, P) long)``: what
+        :meth:`HandModel.depth_inside` returns for the whole cloud (``return_primitive``),
+        gradient-free."""
         with torch.no_grad():
-            c = centres.detach()
-            if self.anchor is None or ((c - self.anchor).norm(dim=-1) > self.margin).any():
-                reach = radii + self.margin  # (G,)
-                # |p - c|^2 - reach^2 per (point, primitive), (B, P, G), as one product
-                pa = torch.cat([self.cloud, (self.cloud * self.cloud).sum(-1, keepdim=True),
-                                self.cloud.new_ones(self.cloud.shape[:2] + (1,))], -1)  # (B, P, 5)
-                ca = torch.cat([-2 * c, c.new_ones(c.shape[:2] + (1,)),
-                                (c * c).sum(-1, keepdim=True) - (reach * reach)[:, None]], -1)  # (B, G, 5)
-                near = (torch.bmm(pa, ca.transpose(1, 2)) < 0).any(-1)  # (B, P)
-                width = max(1, int(near.sum(-1).max()))
-                order = (~near).to(torch.uint8).argsort(dim=-1, stable=True)[:, :width]  # (B, P'): kept ones first
-                kept = self.cloud.gather(1, order[..., None].expand(-1, -1, 3))
-                self.kept = torch.where(near.gather(1, order)[..., None], kept, kept.new_full((), PAD_DISTANCE))
-                self.anchor = c.clone()
-                self.refreshed += 1
-        return self.kept
+            T_geom = self.hand.primitive_poses(T_obj_link.detach())  # (B, G, 4, 4)
+            if self.anchor is None:
+                self.anchor = T_geom.clone()
+                self._choose(T_geom, torch.arange(len(T_geom), device=T_geom.device))
+            else:
+                dR = (T_geom[..., :3, :3] - self.anchor[..., :3, :3]).flatten(-2).norm(dim=-1)  # (B, G)
+                dt = (T_geom[..., :3, 3] - self.anchor[..., :3, 3]).norm(dim=-1)
+                stale = (dR * self.reach + dt >= self.margin).any(-1)  # (B,)
+                if stale.any():
+                    self._choose(T_geom, stale.nonzero().flatten())
+            B, P = self.cloud.shape[:2]
+            out = self.cloud.new_zeros(B, P)
+            prim = torch.full((B, P), -1, dtype=torch.long, device=self.cloud.device)
+            if len(self.b):
+                sd = self.hand.primitive_pair_signed_distance(T_geom[self.b, self.g], self.cloud[self.b, self.p],
+                                                              self.g)
+                flat = self.b * P + self.p
+                out.view(-1).scatter_reduce_(0, flat, sd.clamp_min(0), reduce="amax")
+                best = (sd > 0) & (sd == out.view(-1)[flat])
+                prim.view(-1)[flat[best]] = self.g[best]
+        return out, prim
+
+    def energy(self, T_obj_link: torch.Tensor, *, exponent: float = 1.0) -> torch.Tensor:
+        """``(B,)``: :func:`~dgtr.hand.penetration.penetration_energy` of the whole cloud,
+        value and gradient, from the kept pairs."""
+        from dgtr.hand.penetration import energy_of_deepest
+
+        depth, prim = self.depth_inside(T_obj_link)
+        return energy_of_deepest(self.hand, T_obj_link, self.cloud, depth, prim, exponent=exponent)
