@@ -166,6 +166,9 @@ def energy_of_deepest(hand, T_obj_link: torch.Tensor, points: torch.Tensor, dept
     b, p = torch.nonzero(depth > 0, as_tuple=True)
     out = T_obj_link.new_zeros(len(T_obj_link)) + 0 * T_obj_link.sum()  # keeps the graph connected
     if len(b):
-        d = hand.pair_signed_distance(T_obj_link, points[b, p], b, prim[b, p]).clamp_min(0)  # (M,)
+        g = prim[b, p]
+        T_geom = hand.primitive_poses(T_obj_link).flatten(0, 1)  # (B * G, 4, 4): one product per primitive, not per pair
+        d = hand.primitive_pair_signed_distance(T_geom[b * (T_geom.shape[0] // len(T_obj_link)) + g], points[b, p],
+                                                g).clamp_min(0)  # (M,)
         out = out.index_add(0, b, d if exponent == 1 else d ** exponent)
     return out

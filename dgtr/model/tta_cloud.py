@@ -238,7 +238,8 @@ class InsidePairs:
         self.reach = hand.bounding_radii.to(points.dtype) + self.margin  # (G,)
         self.anchor = None  # (B, G, 4, 4): each grasp's primitive poses when its pairs were chosen
         empty = torch.zeros(0, dtype=torch.long, device=points.device)
-        self.b = self.p = self.g = empty  # (M,) each: the kept pairs
+        self.b = self.p = self.g = self.flat = self.bg = empty  # (M,) each: the kept pairs
+        self.xyz = points.new_zeros(0, 3)
         self.refreshed = 0
 
     def _choose(self, T_geom: torch.Tensor, rows: torch.Tensor) -> None:
@@ -256,6 +257,9 @@ class InsidePairs:
         self.b = torch.cat([self.b[~drop], b[keep]])
         self.p = torch.cat([self.p[~drop], p[keep]])
         self.g = torch.cat([self.g[~drop], g[keep]])
+        self.xyz = torch.cat([self.xyz[~drop], self.cloud[b[keep], p[keep]]])  # (M, 3): the pairs' points
+        self.flat = self.b * self.cloud.shape[1] + self.p  # (M,): into (B * P)
+        self.bg = self.b * len(self.reach) + self.g  # (M,): into (B * G)
         self.anchor[rows] = T_geom[rows]
         self.refreshed += len(rows)
 
@@ -278,9 +282,8 @@ class InsidePairs:
             out = self.cloud.new_zeros(B, P)
             prim = torch.full((B, P), -1, dtype=torch.long, device=self.cloud.device)
             if len(self.b):
-                sd = self.hand.primitive_pair_signed_distance(T_geom[self.b, self.g], self.cloud[self.b, self.p],
-                                                              self.g)
-                flat = self.b * P + self.p
+                sd = self.hand.primitive_pair_signed_distance(T_geom.view(-1, 4, 4)[self.bg], self.xyz, self.g)
+                flat = self.flat
                 out.view(-1).scatter_reduce_(0, flat, sd.clamp_min(0), reduce="amax")
                 best = (sd > 0) & (sd == out.view(-1)[flat])
                 prim.view(-1)[flat[best]] = self.g[best]

@@ -105,18 +105,23 @@ def val_object():
 
 #: the defaults before the [learning] issue's faster AB-TTA, through TTAConfig's fields
 OLD_TTA = dict(steps=200, lr_joints=5e-3, lr_rotation=1e-3, lr_schedule="constant", nearest_candidates=0,
-               pen_margin=0.0, moderate_translation=True)
+               nearest_tree=False, pen_margin=0.0, moderate_translation=True)
 
 
-@pytest.mark.parametrize("setting", ["old_default", "new_default"])
+@pytest.mark.parametrize("setting", ["old_default", "candidate_lists", "new_default"])
 @pytest.mark.benchmark(group="ab-tta-old-vs-new")
 def test_ab_tta_old_vs_new_default(benchmark, val_object, setting):
     """AB-TTA of one object's 16 grasps: the old default (200 constant-lr steps, every
-    keypoint and every cloud point each step) and the new (:class:`TTAConfig`'s)."""
+    keypoint and every cloud point each step), the new (:class:`TTAConfig`'s: a k-d tree
+    for the nearest points, cached pairs for the penetration) and the new with the
+    candidate lists instead of the tree (what GPUs use). The same grasps from all three,
+    to rounding (``tests/test_dgtr_tta_cloud.py``). The tree before the k-d tree and the
+    pairs, against this one: ``scripts/tta_speed_trees.py``."""
     import dataclasses
 
     hand, grasps, cloud = val_object
-    cfg = TTAConfig(**OLD_TTA) if setting == "old_default" else TTAConfig()
+    cfg = {"old_default": TTAConfig(**OLD_TTA), "candidate_lists": TTAConfig(nearest_tree=False),
+           "new_default": TTAConfig()}[setting]
     disabled = benchmark.disabled
     if disabled:
         cfg = dataclasses.replace(cfg, steps=2)
