@@ -1,6 +1,6 @@
-"""The shipped DGTR checkpoints (the default, dgtr/model/weights/dgtr_mini_aug23, and the two
-before it beside it, dgtr_mini_full23 and dgtr_mini): they load without pickled code, match their recorded
-training config, and predict valid grasps on a test object."""
+"""The shipped DGTR checkpoints (the default, dgtr/model/weights/dgtr_mini_pen23, and the three
+before it beside it, dgtr_mini_aug23, dgtr_mini_full23 and dgtr_mini): they load without pickled code, match
+their recorded training config, and predict valid grasps on a test object."""
 from __future__ import annotations
 
 import json
@@ -16,9 +16,12 @@ from dgtr.model.method import SHIPPED_CHECKPOINT, DGTRMethod, load_dgtr
 FIRST = SHIPPED_CHECKPOINT.parent / "dgtr_mini"
 #: issue 23's second retrain, the default before the third (its TRAINING.md)
 SECOND = SHIPPED_CHECKPOINT.parent / "dgtr_mini_full23"
+#: issue 23's third retrain, the default before this one (its TRAINING.md)
+THIRD = SHIPPED_CHECKPOINT.parent / "dgtr_mini_aug23"
 
 
-@pytest.mark.parametrize("checkpoint", [SHIPPED_CHECKPOINT, SECOND, FIRST], ids=["default", "second", "first"])
+@pytest.mark.parametrize("checkpoint", [SHIPPED_CHECKPOINT, THIRD, SECOND, FIRST],
+                         ids=["default", "third", "second", "first"])
 def test_shipped_checkpoint_is_complete_and_small(checkpoint):
     files = {p.name: p.stat().st_size for p in checkpoint.iterdir()}
     assert {"config.json", "weights.pt", "config.toml", "losses.csv", "TRAINING.md"} <= set(files)
@@ -64,14 +67,13 @@ def _palm_spread(checkpoint) -> float:
     return float(torch.stack(palms).std(0).norm(dim=-1).mean())
 
 
-#: the bound between the retrains (the third, the default: 6.9 cm; the second 4.8 cm) and the
-#: first checkpoint, dgtr_mini (2.0 cm)
+#: the bound between the retrains (the default: 7.2 cm; the third 6.9 cm; the second 4.8 cm) and
+#: the first checkpoint, dgtr_mini (2.0 cm)
 SPREAD_BOUND = 0.03
 
 
 def test_the_retrained_network_predicts_different_grasps_for_different_objects():
-    """Issue 23: the default (the third retrain)'s raw palms move with the object, as the
-    second's did."""
+    """Issue 23: the default's raw palms move with the object, as the second retrain's did."""
     assert _palm_spread(SHIPPED_CHECKPOINT) > SPREAD_BOUND
     assert _palm_spread(SECOND) > SPREAD_BOUND
 

@@ -39,10 +39,11 @@ from dgtr.model.dsmt import DSMT
 __all__ = ["DGTRMethod", "SHIPPED_CHECKPOINT", "load_dgtr"]
 
 #: the checkpoint ``bench train dgtr`` made on the bundled mini benchmark (issue 23's third
-#: retrain on ``mini:train-full``, with SO(3) augmentation; how it was trained and chosen: its
-#: TRAINING.md). The two before it, ``weights/dgtr_mini_full23`` (the second retrain) and
-#: ``weights/dgtr_mini`` (the first checkpoint), stay beside it for comparison.
-SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "weights" / "dgtr_mini_aug23"
+#: retrain's recipe on ``mini:train-full``, with SO(3) augmentation, at the object-penetration
+#: weight 500 that validation chose; how it was trained and chosen: its TRAINING.md). The three
+#: before it, ``weights/dgtr_mini_aug23`` (the same recipe at weight 50), ``weights/dgtr_mini_full23``
+#: (the second retrain) and ``weights/dgtr_mini`` (the first checkpoint), stay beside it for comparison.
+SHIPPED_CHECKPOINT = Path(__file__).resolve().parent / "weights" / "dgtr_mini_pen23"
 
 
 def load_dgtr(path: str | Path, *, device: str | torch.device = "cpu"):

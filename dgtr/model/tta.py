@@ -95,11 +95,12 @@ generalised one.
 
 Invalid grasps (:meth:`GraspBatch.valid_mask` false) come back unchanged. The work runs
 on the hand's device and dtype; the grasps and points must be on that device. Each step
-costs one hand-vs-cloud signed-distance pass over the points near the hand and a
-candidate search per keypoint, linear in grasps and steps; the whole cloud is searched
-again only for keypoints that moved too far. Old against new default, one object's 16
-grasps: ``tests/benchmarks/test_perf_dgtr_tta.py`` (group ``ab-tta-old-vs-new``) and
-``python scripts/tta_validation.py speed 2`` (seconds per object on 2 threads).
+costs a signed distance per kept (cloud point, primitive) pair and a k-d tree query per
+keypoint (or a candidate search, off the CPU), linear in grasps and steps; a grasp's pairs
+are chosen again only when its primitives have moved too far. Old against new default, one
+object's 16 grasps: ``tests/benchmarks/test_perf_dgtr_tta.py`` (group ``ab-tta-old-vs-new``),
+``python scripts/tta_validation.py speed 2`` (seconds per object on 2 threads), and two
+source trees side by side: ``scripts/tta_speed_trees.py``.
 
 Shapes: ``B`` grasps, ``P`` cloud points, ``K`` keypoints.
 """
