@@ -270,7 +270,7 @@ class ObjectModel:
         """``points (..., 3)`` -> ``(...)`` bool, inside the union of pieces."""
         p = self._prepare(points)
         p = p / _as_col(scale, p)
-        out = [(self._plane_values(c).amax(-1) <= 0).any(-1) for c in p.reshape(-1, 3).split(_CHUNK)]
+        out = [(self._piece_plane_max(c) <= 0).any(-1) for c in p.reshape(-1, 3).split(_CHUNK)]
         return torch.cat(out).reshape(p.shape[:-1])
 
     def distance_lower_bound(self, points: torch.Tensor, scale: float | torch.Tensor = 1.0, *,
@@ -294,7 +294,7 @@ class ObjectModel:
         s = _as_col(scale, p)
         q = (p / s).reshape(-1, 3)
         if cutoff is None:
-            out = [self._plane_values(c).amax(-1).amin(-1).clamp_min(0) for c in q.split(_CHUNK)]
+            out = [self._piece_plane_max(c).amin(-1).clamp_min(0) for c in q.split(_CHUNK)]
             return torch.cat(out).reshape(p.shape[:-1]) * s[..., 0]
         t = self._t
         centre = (t["piece_box_lo"] + t["piece_box_hi"]) / 2  # (K, 3)
@@ -424,7 +424,7 @@ class ObjectModel:
         with torch.no_grad():
             for start in range(0, len(p), _CHUNK):
                 chunk = p[start:start + _CHUNK]
-                lb_piece = self._plane_values(chunk).amax(-1)  # (n, K): > 0 outside that piece
+                lb_piece = self._piece_plane_max(chunk)  # (n, K): > 0 outside that piece
                 ins = (lb_piece <= 0).any(-1)
                 out_idx = torch.empty(len(chunk), dtype=torch.long, device=p.device)
                 if (~ins).any():
@@ -440,16 +440,21 @@ class ObjectModel:
                 inside[start:start + len(chunk)] = ins
         return idx, inside
 
-    def _plane_values(self, p: torch.Tensor) -> torch.Tensor:
-        """``p (n, 3)`` -> ``(n, K, F)`` signed plane values of every piece face (> 0: outside it).
+    def _piece_plane_max(self, p: torch.Tensor) -> torch.Tensor:
+        """``p (n, 3)`` -> ``(n, K)``: per piece, the largest signed value of its face planes
+        (> 0: outside that piece; inside it, minus the distance to its boundary).
 
-        One GEMM against the stacked planes, in slices that bound the ``(n, K F)`` buffer.
+        One GEMM against the stacked planes per slice of rows, each slice reduced over the
+        faces before the next: the ``(n, K F)`` table is never held whole (on a 1,412-face,
+        20-piece object it would be 226 MB for 1,000 points).
         """
         pl = self._t["planes"]  # (K, F, 4)
         K, F = pl.shape[:2]
         W, c = pl[..., :3].reshape(K * F, 3).T, pl[..., 3].reshape(K * F)
         rows = max(1, 4_000_000 // (K * F))
-        return torch.cat([torch.addmm(c, q, W) for q in p.split(rows)]).reshape(len(p), K, F)
+        if not len(p):
+            return p.new_zeros(0, K)
+        return torch.cat([torch.addmm(c, q, W).view(len(q), K, F).amax(-1) for q in p.split(rows)])
 
     def _brute_force_nearest(self, p: torch.Tensor) -> torch.Tensor:
         """Reference: index of the nearest union-boundary triangle by exhaustive search."""
