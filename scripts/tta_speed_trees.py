@@ -4,7 +4,8 @@
     python scripts/tta_speed_trees.py /tmp/before . --threads 2 --objects 10
 
 Each tree runs in its own process (its own ``dgtr``), the default AB-TTA (``TTAConfig()``
-of that tree) on the shipped checkpoint's raw grasps of the first ``--objects`` validation
+of that tree) on the raw grasps of one checkpoint for both (``--checkpoint``, default this
+tree's shipped one, so that only the code differs) of the first ``--objects`` validation
 objects (``results/dgtr_full23_select/objects.json:val30``, ``mini:train-full``, each at
 its dataset scale, ``bench run``'s 4,096-point cloud at seed 0), after a 3-step warm-up.
 The trees alternate ``--rounds`` times, so both see the same machine load; each object's
@@ -31,7 +32,7 @@ from dgtr.model.method import DGTRMethod
 from dgtr.model.tta import TTAConfig, ab_tta
 codes = json.loads(open(sys.argv[3]).read())["val30"][:int(sys.argv[2])]
 ds = open_dataset("mini:train-full")
-method = DGTRMethod(tta=False)
+method = DGTRMethod(checkpoint=sys.argv[4], tta=False)
 out = {}
 for code in codes:
     obs = observations(code, ds.load_object(code), ds.grasps(code).scale.numpy()[:1])
@@ -53,7 +54,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--objects", type=int, default=10, help="how many of the 30 validation objects (1-30)")
     ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--checkpoint", type=Path, default=None,
+                    help="the DGTR checkpoint both trees refine the raw grasps of (default: this tree's shipped one)")
     args = ap.parse_args(argv)
+    if args.checkpoint is None:
+        from dgtr.model.method import SHIPPED_CHECKPOINT
+
+        args.checkpoint = SHIPPED_CHECKPOINT
+    if not (args.checkpoint / "weights.pt").is_file():
+        ap.error(f"--checkpoint {args.checkpoint}: no weights.pt there")
     if not 1 <= args.objects <= 30:
         ap.error("--objects: 1 to 30")
     objects = ROOT / "results" / "dgtr_full23_select" / "objects.json"
@@ -63,7 +72,8 @@ def main(argv: list[str] | None = None) -> int:
             tree = getattr(args, name).resolve()
             if not (tree / "dgtr" / "model" / "tta.py").is_file():
                 ap.error(f"{tree}: not a dgtr-bench source tree")
-            run = subprocess.run([sys.executable, "-c", CHILD, str(args.threads), str(args.objects), str(objects)],
+            run = subprocess.run([sys.executable, "-c", CHILD, str(args.threads), str(args.objects), str(objects),
+                                  str(args.checkpoint.resolve())],
                                  cwd=tree, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(tree)})
             if run.returncode:
                 print(run.stderr[-3000:], file=sys.stderr)
@@ -73,6 +83,7 @@ def main(argv: list[str] | None = None) -> int:
     for code in best["before"]:
         print(f"{code}: before {best['before'][code]:.2f} s, after {best['after'][code]:.2f} s")
     mean = {name: sum(b.values()) / len(b) for name, b in best.items()}
+    print(f"checkpoint {args.checkpoint}")
     print(f"{args.threads} threads, {len(best['before'])} objects of 16 grasps: before {mean['before']:.2f} s, "
           f"after {mean['after']:.2f} s per object, ratio {mean['before'] / mean['after']:.2f}x")
     return 0

@@ -41,7 +41,8 @@ N_GRASPS = 16
 OLD = dict(steps=200, lr_joints=5e-3, lr_rotation=1e-3, lr_schedule="constant", nearest_candidates=0, nearest_tree=False,
            pen_margin=0.0, moderate_translation=True)
 #: the same computation as OLD, through the exact shortcuts (CloudNeighbours then, CloudTree on the CPU now;
-#: the pen culling was NearHand's points within 1 cm of the bounding spheres then, InsidePairs' pairs now)
+#: the pen culling was NearHand's points within 1 cm of the bounding spheres then, InsidePairs' pairs within
+#: 1 cm of being inside now -- still exact, a wider margin than InsidePairs' default 5 mm)
 EXACT = dict(nearest_candidates=32, nearest_tree=True, pen_margin=0.01)
 SETTINGS = {
     "none": None,  # the starting grasps themselves

@@ -165,10 +165,12 @@ class CloudTree:
     ``points (B, P, 3)``: one cloud per grasp, fixed, on the CPU; grasps that share a cloud
     (equal values) share its tree. :meth:`distance` has :meth:`CloudNeighbours.distance`'s
     contract: the exact distance (value and gradient) of every keypoint within ``far`` of
-    the cloud or in ``always``, a gradient-free ``far`` for the others. The tree works in
-    float64; the distance it returns is recomputed from the nearest index in ``points``'
-    dtype, so it equals :func:`nearest_cloud_distance` to rounding (two points tied to
-    rounding may swap).
+    the cloud or in ``always``, a gradient-free ``far`` for the others (with ``far = 0``,
+    the exact distance of every keypoint, where the candidate lists may give lower bounds
+    for some). The tree works in float64 with a bound slightly above ``far``, so a keypoint
+    within ``far`` in ``points``' dtype but not in float64 still gets its exact distance; the
+    distance it returns is recomputed from the nearest index in ``points``' dtype, so it
+    equals :func:`nearest_cloud_distance` to rounding (two points tied to rounding may swap).
     """
 
     def __init__(self, points: torch.Tensor, *, far: float = 0.0) -> None:
@@ -200,7 +202,7 @@ class CloudTree:
         needed = torch.zeros(B, K, dtype=torch.bool)
         q = query.detach().double().numpy()
         must = None if always is None else always.numpy()
-        bound = self.far if self.far > 0 else np.inf
+        bound = self.far * (1 + 1e-6) + 1e-9 if self.far > 0 else np.inf  # rounding slack: see the class doc
         for tree, rows in zip(self.trees, self.members):
             r = rows.numpy()
             x = q[r].reshape(-1, 3)
