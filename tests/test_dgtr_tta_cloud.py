@@ -159,3 +159,50 @@ def test_schedule_and_shortcut_options_are_checked():
         TTAConfig(nearest_candidates=-1)
     with pytest.raises(ValueError, match="pen_margin"):
         TTAConfig(pen_margin=-0.01)
+
+
+class _OneBox:
+    """A "hand" of one box primitive whose pose is the link pose: what InsidePairs needs of a
+    HandModel, and nothing that moves the box's origin when it turns."""
+
+    half = torch.tensor([0.05, 0.05, 0.002], dtype=torch.float64)
+
+    @property
+    def bounding_radii(self):
+        return self.half.norm()[None] + 1e-3
+
+    def primitive_poses(self, T_obj_link):
+        return T_obj_link
+
+    def primitive_pair_signed_distance(self, T_geom, points, geom):
+        from dgtr.hand.primitives import box_signed_distance
+
+        q = (T_geom[:, :3, :3].transpose(1, 2) @ (points - T_geom[:, :3, 3])[..., None])[..., 0]
+        return box_signed_distance(q, self.half.expand_as(q))
+
+
+def test_inside_pairs_rechoose_when_a_primitive_only_turns():
+    """A thin 10 cm box turning about its own centre: its origin stays put, its ends sweep
+    1 cm, into points that were 5.5 mm below them. Only the bound's rotation term can tell the
+    kept pairs are stale; without it the energy would miss the points now inside."""
+    from dgtr.geometry.rotations import axis_angle_to_matrix
+
+    box = _OneBox()
+    x = torch.linspace(-0.05, 0.05, 41, dtype=torch.float64)
+    cloud = torch.stack([x, torch.zeros_like(x), torch.full_like(x, -0.0075)], -1)[None]  # (1, 41, 3): 5.5 mm below
+    pairs = InsidePairs(box, cloud, margin=0.005)
+
+    def pose(angle):
+        T = torch.eye(4, dtype=torch.float64)[None, None].clone()  # (1, 1, 4, 4)
+        T[0, 0, :3, :3] = axis_angle_to_matrix(torch.tensor([[0.0, angle, 0.0]], dtype=torch.float64))[0]
+        return T
+
+    def full(T):
+        sd = box.primitive_pair_signed_distance(T[0].expand(41, 4, 4), cloud[0], torch.zeros(41, dtype=torch.long))
+        return sd.clamp_min(0).sum()
+
+    assert float(pairs.energy(pose(0.0))) == 0.0 and len(pairs.b) == 0  # nothing within 5 mm of inside
+    turned = pose(0.2)  # the ends move about 1 cm; the points under them are now inside
+    assert float(full(turned)) > 0
+    torch.testing.assert_close(pairs.energy(turned)[0], full(turned), rtol=1e-12, atol=1e-15)
+    assert pairs.refreshed == 2
