@@ -11,6 +11,7 @@ import torch
 from dgtr.grasp import GraspBatch
 from dgtr.hand.penetration import object_penetration, penetration_energy
 from dgtr.model.tta import TTAConfig, run_ab_tta, tta_loss_terms
+from dgtr.hand.model import HandModel
 from dgtr.model.tta_cloud import CloudNeighbours, CloudTree, InsidePairs, nearest_cloud_distance
 
 PUSH = 0.007  # m along the palm normal
@@ -102,7 +103,7 @@ def test_inside_pairs_penetration_equals_the_whole_cloud(hand64, obj_grasps):
         torch.testing.assert_close(fast_depth, depth, rtol=0, atol=1e-15)
         assert torch.equal(fast_prim >= 0, prim >= 0)
         inside += int((full > 0).sum())
-        c, r = hand64.bounding_spheres(T.detach())
+        c, r = hand64.primitive_poses(T.detach())[..., :3, 3], hand64.bounding_radii
         assert len(pairs.b) < int(((points[:, :, None] - c[:, None]).norm(dim=-1) < r).sum())  # tighter than the spheres
     assert inside > 0 and len(start) < pairs.refreshed < 20 * len(start)  # re-chosen, not on every call
 
@@ -166,6 +167,7 @@ class _OneBox:
     HandModel, and nothing that moves the box's origin when it turns."""
 
     half = torch.tensor([0.05, 0.05, 0.002], dtype=torch.float64)
+    pairs_within = staticmethod(HandModel.pairs_within)
 
     @property
     def bounding_radii(self):

@@ -284,7 +284,7 @@ class HandModel:
         """``points (B, P, 3)`` object frame -> ``(B, P, G)`` per primitive, positive inside."""
         if points.ndim != 3 or points.shape[-1] != 3 or points.shape[0] != T_obj_link.shape[0]:
             raise ValueError(f"points: expected shape ({T_obj_link.shape[0]}, P, 3), got {tuple(points.shape)}")
-        T_obj_geom = T_obj_link[:, self.geom_link] @ self._t["T_link_geom"]  # (B, G, 4, 4)
+        T_obj_geom = self.primitive_poses(T_obj_link)  # (B, G, 4, 4)
         R, t = T_obj_geom[..., :3, :3], T_obj_geom[..., :3, 3]
         # p_geom = R^T (p - t): (B, G, P, 3)
         p_geom = torch.einsum("bgji,bgpj->bgpi", R, points[:, None] - t[:, :, None])
@@ -323,18 +323,12 @@ class HandModel:
         if points.ndim != 3 or points.shape[-1] != 3 or points.shape[0] != T_obj_link.shape[0]:
             raise ValueError(f"points: expected shape ({T_obj_link.shape[0]}, P, 3), got {tuple(points.shape)}")
         with torch.no_grad():
-            T_obj_geom = T_obj_link[:, self.geom_link] @ self._t["T_link_geom"]  # (B, G, 4, 4)
-            t = T_obj_geom[..., :3, 3]
-            # |p - t|^2 - bound^2 per pair, (B, P, G), in one bmm: [p, |p|^2, 1] . [-2t, 1, |t|^2 - bound^2]
-            one = points.new_ones(points.shape[:2] + (1,))
-            pa = torch.cat([points, (points * points).sum(-1, keepdim=True), one], -1)  # (B, P, 5)
-            ta = torch.cat([-2 * t, t.new_ones(t.shape[:2] + (1,)),
-                            (t * t).sum(-1, keepdim=True) - self._t["geom_bound2"][:, None]], -1)  # (B, G, 5)
-            b, p, g = torch.nonzero(pa @ ta.transpose(1, 2) < 0, as_tuple=True)
+            T_obj_geom = self.primitive_poses(T_obj_link)  # (B, G, 4, 4)
+            b, p, g = self.pairs_within(T_obj_geom, points, self._t["geom_bound2"])
             out = points.new_zeros(points.shape[:2])
             prim = torch.full(points.shape[:2], -1, dtype=torch.long, device=points.device)
             if len(b):
-                sd = self._pair_signed_distance(T_obj_geom[b, g], points[b, p], g)
+                sd = self.primitive_pair_signed_distance(T_obj_geom[b, g], points[b, p], g)
                 flat = b * points.shape[1] + p
                 out.view(-1).scatter_reduce_(0, flat, sd.clamp_min(0), reduce="amax")
                 if return_primitive:
@@ -342,9 +336,26 @@ class HandModel:
                     prim.view(-1)[flat[best]] = g[best]
         return (out, prim) if return_primitive else out
 
-    def _pair_signed_distance(self, T_obj_geom: torch.Tensor, points: torch.Tensor, geom: torch.Tensor) -> torch.Tensor:
-        """``T_obj_geom (M, 4, 4)`` of primitives ``geom (M,)``, ``points (M, 3)`` -> ``(M,)``
-        signed distance of each point to its primitive (positive inside), differentiable."""
+    @staticmethod
+    def pairs_within(T_obj_geom: torch.Tensor, points: torch.Tensor,
+                     reach2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``T_obj_geom (B, G, 4, 4)`` (:meth:`primitive_poses`), ``points (B, P, 3)``, ``reach2
+        (G,)`` -> ``(b, p, g)`` long ``(M,)`` each: the (point, primitive) pairs with ``|p - t_g|^2
+        < reach2_g`` (``t_g`` the primitive frame's origin), gradient-free, in one bmm of
+        ``[p, |p|^2, 1] . [-2 t, 1, |t|^2 - reach2]``."""
+        with torch.no_grad():
+            t = T_obj_geom[..., :3, 3]  # (B, G, 3)
+            pa = torch.cat([points, (points * points).sum(-1, keepdim=True),
+                            points.new_ones(points.shape[:2] + (1,))], -1)  # (B, P, 5)
+            ta = torch.cat([-2 * t, t.new_ones(t.shape[:2] + (1,)),
+                            (t * t).sum(-1, keepdim=True) - reach2[:, None]], -1)  # (B, G, 5)
+            return torch.nonzero(torch.bmm(pa, ta.transpose(1, 2)) < 0, as_tuple=True)
+
+    def primitive_pair_signed_distance(self, T_obj_geom: torch.Tensor, points: torch.Tensor,
+                                       geom: torch.Tensor) -> torch.Tensor:
+        """``T_obj_geom (M, 4, 4)`` (rows of :meth:`primitive_poses`) of primitives ``geom (M,)``,
+        ``points (M, 3)`` -> ``(M,)`` signed distance of each point to its primitive (positive
+        inside), differentiable w.r.t. both."""
         R, t = T_obj_geom[:, :3, :3], T_obj_geom[:, :3, 3]
         q = (R.transpose(-1, -2) @ (points - t)[..., None]).squeeze(-1)  # (M, 3) primitive frame
         size = self._t["geom_size"][geom]  # (M, 3)
@@ -356,32 +367,11 @@ class HandModel:
         the object frame (the frame :meth:`primitive_pair_signed_distance` takes)."""
         return T_obj_link[:, self.geom_link] @ self._t["T_link_geom"]
 
-    def primitive_pair_signed_distance(self, T_obj_geom: torch.Tensor, points: torch.Tensor,
-                                       geom: torch.Tensor) -> torch.Tensor:
-        """``T_obj_geom (M, 4, 4)`` (rows of :meth:`primitive_poses`) of primitives ``geom (M,)``,
-        ``points (M, 3)`` -> ``(M,)`` signed distance of each point to its primitive (positive
-        inside); the numbers :meth:`depth_inside` computes for the same pairs."""
-        return self._pair_signed_distance(T_obj_geom, points, geom)
-
     @property
     def bounding_radii(self) -> torch.Tensor:
         """``(G,)``: each primitive's bounding-sphere radius about its frame's origin, with
         :meth:`depth_inside`'s 1 mm slack."""
         return self._t["geom_bound2"].sqrt()
-
-    def bounding_spheres(self, T_obj_link: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``T_obj_link (B, L, 4, 4)`` -> ``(centres (B, G, 3), radii (G,))``: each primitive's
-        bounding sphere in the object frame, with :meth:`depth_inside`'s 1 mm slack; a point
-        outside every sphere is outside the hand."""
-        T_obj_geom = T_obj_link[:, self.geom_link] @ self._t["T_link_geom"]  # (B, G, 4, 4)
-        return T_obj_geom[..., :3, 3], self.bounding_radii
-
-    def pair_signed_distance(self, T_obj_link: torch.Tensor, points: torch.Tensor, batch: torch.Tensor,
-                             geom: torch.Tensor) -> torch.Tensor:
-        """Signed distance of ``points (M, 3)`` to primitive ``geom (M,)`` of hand ``batch (M,)``
-        (``T_obj_link (B, L, 4, 4)``): ``(M,)``, positive inside, differentiable w.r.t. both."""
-        T_obj_geom = T_obj_link[batch, self.geom_link[geom]] @ self._t["T_link_geom"][geom]  # (M, 4, 4)
-        return self._pair_signed_distance(T_obj_geom, points, geom)
 
     def deepest_per_link(self, values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Per link, the surface point with the largest value (e.g. the object's signed

@@ -35,8 +35,8 @@ import torch
 
 from dgtr.grasp import GraspBatch
 
-__all__ = ["object_penetration", "hand_in_object_depth", "penetration_energy", "energy_of_deepest", "sum_inside", "penetration_points",
-           "PEN_POINTS", "PEN_SEED", "HAND_DEPTH_POINTS"]
+__all__ = ["object_penetration", "hand_in_object_depth", "penetration_energy", "energy_of_deepest", "sum_inside",
+           "penetration_points", "PEN_POINTS", "PEN_SEED", "HAND_DEPTH_POINTS"]
 
 PEN_POINTS = 4096
 PEN_SEED = 7919
@@ -144,7 +144,7 @@ def penetration_energy(hand, T_obj_link: torch.Tensor, points: torch.Tensor, *,
     The gradient-free pass that finds the points inside, and the primitive each is
     deepest in, is :meth:`HandModel.depth_inside` (bounding-sphere cull); the gradient
     pass then evaluates one (point, primitive) pair per point inside
-    (:meth:`HandModel.pair_signed_distance`). ``culled=False`` runs the reference, every
+    (:meth:`HandModel.primitive_pair_signed_distance`). ``culled=False`` runs the reference, every
     point against every primitive (:func:`sum_inside`): the same value, and the same
     gradient except where two primitives tie for deepest (a test; ``bench perf synth``
     times both). Deterministic on the CPU; on CUDA the per-hand sums use atomic adds."""
@@ -167,8 +167,8 @@ def energy_of_deepest(hand, T_obj_link: torch.Tensor, points: torch.Tensor, dept
     out = T_obj_link.new_zeros(len(T_obj_link)) + 0 * T_obj_link.sum()  # keeps the graph connected
     if len(b):
         g = prim[b, p]
-        T_geom = hand.primitive_poses(T_obj_link).flatten(0, 1)  # (B * G, 4, 4): one product per primitive, not per pair
-        d = hand.primitive_pair_signed_distance(T_geom[b * (T_geom.shape[0] // len(T_obj_link)) + g], points[b, p],
+        T_geom = hand.primitive_poses(T_obj_link)  # (B, G, 4, 4): one product per primitive, not per pair
+        d = hand.primitive_pair_signed_distance(T_geom.flatten(0, 1)[b * T_geom.shape[1] + g], points[b, p],
                                                 g).clamp_min(0)  # (M,)
         out = out.index_add(0, b, d if exponent == 1 else d ** exponent)
     return out

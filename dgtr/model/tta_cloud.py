@@ -240,28 +240,22 @@ class InsidePairs:
         self.reach = hand.bounding_radii.to(points.dtype) + self.margin  # (G,)
         self.anchor = None  # (B, G, 4, 4): each grasp's primitive poses when its pairs were chosen
         empty = torch.zeros(0, dtype=torch.long, device=points.device)
-        self.b = self.p = self.g = self.flat = self.bg = empty  # (M,) each: the kept pairs
+        self.b = self.g = self.flat = empty  # (M,) each: the kept pairs' grasp, primitive, index into (B * P)
         self.xyz = points.new_zeros(0, 3)
         self.refreshed = 0
 
     def _choose(self, T_geom: torch.Tensor, rows: torch.Tensor) -> None:
         """Re-choose the pairs of grasps ``rows (r,)`` at primitive poses ``T_geom (B, G, 4, 4)``."""
-        cloud, t = self.cloud[rows], T_geom[rows, :, :3, 3]  # (r, P, 3), (r, G, 3)
-        # |p - t|^2 - reach^2 per pair, (r, P, G), in one product (as HandModel.depth_inside)
-        pa = torch.cat([cloud, (cloud * cloud).sum(-1, keepdim=True), cloud.new_ones(cloud.shape[:2] + (1,))], -1)
-        ta = torch.cat([-2 * t, t.new_ones(t.shape[:2] + (1,)),
-                        (t * t).sum(-1, keepdim=True) - (self.reach * self.reach)[:, None]], -1)
-        i, p, g = torch.nonzero(torch.bmm(pa, ta.transpose(1, 2)) < 0, as_tuple=True)
+        i, p, g = self.hand.pairs_within(T_geom[rows], self.cloud[rows], self.reach * self.reach)
         b = rows[i]
-        sd = self.hand.primitive_pair_signed_distance(T_geom[b, g], self.cloud[b, p], g)
-        keep = sd > -self.margin
-        drop = torch.isin(self.b, rows)
-        self.b = torch.cat([self.b[~drop], b[keep]])
-        self.p = torch.cat([self.p[~drop], p[keep]])
-        self.g = torch.cat([self.g[~drop], g[keep]])
-        self.xyz = torch.cat([self.xyz[~drop], self.cloud[b[keep], p[keep]]])  # (M, 3): the pairs' points
-        self.flat = self.b * self.cloud.shape[1] + self.p  # (M,): into (B * P)
-        self.bg = self.b * len(self.reach) + self.g  # (M,): into (B * G)
+        xyz = self.cloud[b, p]
+        keep = self.hand.primitive_pair_signed_distance(T_geom[b, g], xyz, g) > -self.margin
+        b, p, g = b[keep], p[keep], g[keep]
+        old = ~torch.isin(self.b, rows)
+        self.b = torch.cat([self.b[old], b])
+        self.g = torch.cat([self.g[old], g])
+        self.xyz = torch.cat([self.xyz[old], xyz[keep]])  # (M, 3): the pairs' points
+        self.flat = torch.cat([self.flat[old], b * self.cloud.shape[1] + p])  # (M,): into (B * P)
         self.anchor[rows] = T_geom[rows]
         self.refreshed += len(rows)
 
@@ -284,7 +278,8 @@ class InsidePairs:
             out = self.cloud.new_zeros(B, P)
             prim = torch.full((B, P), -1, dtype=torch.long, device=self.cloud.device)
             if len(self.b):
-                sd = self.hand.primitive_pair_signed_distance(T_geom.view(-1, 4, 4)[self.bg], self.xyz, self.g)
+                sd = self.hand.primitive_pair_signed_distance(T_geom.flatten(0, 1)[self.b * T_geom.shape[1] + self.g],
+                                                              self.xyz, self.g)
                 flat = self.flat
                 out.view(-1).scatter_reduce_(0, flat, sd.clamp_min(0), reduce="amax")
                 best = (sd > 0) & (sd == out.view(-1)[flat])

@@ -445,15 +445,13 @@ class ObjectModel:
         (> 0: outside that piece; inside it, minus the distance to its boundary).
 
         One GEMM against the stacked planes per slice of rows, each slice reduced over the
-        faces before the next: the ``(n, K F)`` table is never held whole (on a 1,412-face,
-        20-piece object it would be 226 MB for 1,000 points).
+        faces before the next: the ``(n, K F)`` table is never held whole (45 MB in float64
+        for 1,000 points on the shared sample's banana, 4 pieces of 1,412 faces).
         """
         pl = self._t["planes"]  # (K, F, 4)
         K, F = pl.shape[:2]
         W, c = pl[..., :3].reshape(K * F, 3).T, pl[..., 3].reshape(K * F)
         rows = max(1, 4_000_000 // (K * F))
-        if not len(p):
-            return p.new_zeros(0, K)
         return torch.cat([torch.addmm(c, q, W).view(len(q), K, F).amax(-1) for q in p.split(rows)])
 
     def _brute_force_nearest(self, p: torch.Tensor) -> torch.Tensor:
