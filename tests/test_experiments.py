@@ -144,6 +144,21 @@ def test_the_config_hash_follows_the_training_config():
     assert runner.config_hash(q4.method, runner.training_config(q4)[1]) == h
 
 
+def test_data_scale_varies_only_the_training_set_size():
+    """data-scale's three trainings are one recipe at three sizes with one validation split:
+    the all-object one is dsmt's training (one cache folder), the other two differ from it
+    in ``train.max_objects`` alone."""
+    exp = load_experiment("data-scale").resolved(quick=False)
+    cfgs = {n: runner.training_config(t)[1] for n, t in exp.trainings.items()}
+    dsmt = load_experiment("dsmt").resolved(quick=False).trainings["dsmt"]
+    assert runner.config_hash("dgtr", cfgs["full"]) == runner.config_hash(dsmt.method, runner.training_config(dsmt)[1])
+    assert [cfgs[n].train.max_objects for n in ("full50", "full150", "full")] == [50, 150, 0]
+    for n in ("full50", "full150"):
+        same = cfgs[n].override(["train.max_objects=0"])
+        assert runner.config_hash("dgtr", same) == runner.config_hash("dgtr", cfgs["full"]), n
+        assert cfgs[n].train.val_objects == cfgs["full"].train.val_objects and cfgs[n].train.seed == cfgs["full"].train.seed
+
+
 def test_an_option_added_at_its_neutral_default_keeps_the_cached_trainings_keys():
     """The cache keys the committed tables name (results/experiments/*/table.md) stay
     valid when a config field is added whose default changes nothing
