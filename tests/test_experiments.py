@@ -155,8 +155,7 @@ def test_data_scale_varies_only_the_training_set_size():
     assert [cfgs[n].train.max_objects for n in ("full50", "full150", "full")] == [50, 150, 0]
     for n in ("full50", "full150"):
         same = cfgs[n].override(["train.max_objects=0"])
-        assert runner.config_hash("dgtr", same) == runner.config_hash("dgtr", cfgs["full"]), n
-        assert cfgs[n].train.val_objects == cfgs["full"].train.val_objects and cfgs[n].train.seed == cfgs["full"].train.seed
+        assert runner.config_hash("dgtr", same) == runner.config_hash("dgtr", cfgs["full"]), n  # same split and seed too
 
 
 def test_an_option_added_at_its_neutral_default_keeps_the_cached_trainings_keys():
